@@ -90,6 +90,11 @@ def main(argv=None) -> int:
                     help="comma-separated CandidateConfig.depth_scales (default: the config's)")
     ap.add_argument("--explain-px", type=str, default=None,
                     help="CandidateConfig.cap_explain_px: a number or 'none' (default: the config's)")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=JSON",
+                    help="another CandidateConfig field, e.g. --set cap_rule='\"explain\"' --set depth_step_m=null")
+    ap.add_argument("--template-variance", type=float, default=None,
+                    help="refit the chair template on 400 procedural chairs (seed 0) keeping this variance "
+                         "(default: the shipped template)")
     ap.add_argument("--limit", type=int, default=None, help="at most this many images")
     ap.add_argument("--out", type=Path, default=None, help="write the figures as JSON")
     args = ap.parse_args(argv)
@@ -100,12 +105,23 @@ def main(argv=None) -> int:
     from seethrough_pgm.keypoints import peaks as find_peaks
     from seethrough_pgm.objects import chair_class
 
-    obj = chair_class(priors=False)
+    if args.template_variance is None:
+        obj = chair_class(priors=False)
+    else:
+        from seethrough_pgm.objects import procedural_models
+        from seethrough_pgm.template import DeformableTemplate
+
+        kp3, ids, _ = procedural_models("chair", 400, 0)
+        obj = chair_class(DeformableTemplate(variance=args.template_variance).fit(kp3, ids))
     kw = {"max_candidates": args.cap}
     if args.depth_scales is not None:
         kw["depth_scales"] = tuple(float(v) for v in args.depth_scales.split(",") if v.strip())
     if args.explain_px is not None:
         kw["cap_explain_px"] = None if args.explain_px.lower() == "none" else float(args.explain_px)
+    for item in args.set:
+        key, _, val = item.partition("=")
+        v = json.loads(val)
+        kw[key.strip()] = tuple(v) if isinstance(v, list) else v
     cfg = CandidateConfig(**kw)
     if args.detector == "simulated":
         if args.data is None:
@@ -155,6 +171,8 @@ def main(argv=None) -> int:
         "cap_per_image": args.cap,
         "depth_scales": list(cfg.depth_scales),
         "cap_explain_px": cfg.cap_explain_px,
+        "template_components": int(obj.n_shape),
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
         "candidates_per_image_mean": round(float(np.mean(n_cand)), 1),
         "candidates_per_image_max": int(np.max(n_cand)),
         "seconds_per_image_mean": round(float(np.mean(times)), 3),

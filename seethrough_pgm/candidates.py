@@ -83,7 +83,7 @@ class CandidateConfig:
     merge_m, merge_deg : float
         Near-duplicates (closer than both) are merged, keeping the lower ``L``.
     max_candidates : int
-        Cap per image and class (the lowest ``L`` are kept).
+        Cap per image and class (default 150; which ones: ``cap_explain_px`` and ``cap_rule``).
     max_peaks : int
         At most this many peaks per channel enter the pairs (the strongest).
     chunk : int
@@ -111,8 +111,25 @@ class CandidateConfig:
         pair is re-solved with its scale locked at each factor times the free fit's (and the
         floor position started along the camera ray at the matching depth); the refinement
         keeps those scales locked, so each stays a distinct hypothesis along the ambiguity.
-        ``()`` (the paper's): none; default +-5, 10, 15%. Pairs with a floor-contact keypoint (leg bottoms) need
-        none: the ground plane pins their depth.
+        ``()`` (the paper's): none; default 0.75-1.3 (procedural and real chairs' back heights
+        differ from the template's by up to about +-30%). Pairs with a floor-contact keypoint
+        (leg bottoms) need none: the ground plane pins their depth.
+    depth_step_m : float or None
+        Densify the depth hypotheses within the range of ``depth_scales`` so that neighbouring
+        ones lie at most this far apart on the floor (default 0.12 m, under the 0.15 m a
+        candidate may be off): a 5% scale step moves a chair's back top 0.25 m at 4 m but its
+        seat 0.08 m. ``None``: ``depth_scales`` only.
+    depth_max_hypotheses : int
+        At most about this many depth hypotheses per pair minimum.
+    vertical_pair_m : float or None
+        Pairs whose two template keypoints are closer than this horizontally (one above the
+        other: a seat corner and the leg below it) leave the azimuth free, so they start from
+        ``vertical_starts`` azimuths instead of ``n_starts`` (default 0.1 m; ``None``: off).
+    vertical_starts : int
+        Azimuth starts of those pairs (rounded up to a multiple of ``n_starts``; 24: 15 degrees apart).
+    keep_unrefined : bool
+        Let the unrefined pair fits (their ``L`` evaluated on the maps) compete with the refined
+        ones in the filter, merge and cap.
     floor_height_m : float
         Keypoints whose template height is at most this (metres) touch the floor.
     cap_explain_px : float or None
@@ -123,6 +140,13 @@ class CandidateConfig:
         better candidate's (shifted copies of a well-seen object, explaining nothing new)
         are ranked after all others, then the cap is filled by ``L``. Without it, objects
         showing few keypoints (high ``L``: few maps agree) lose every slot in crowded images.
+    cap_rule : {"coverage", "explain"}
+        With ``cap_explain_px``: ``"explain"`` ranks explained-away candidates last (above);
+        ``"coverage"`` (default) ranks each candidate by its best rank among the candidates
+        matching one of its peaks (0: the lowest-``L`` explanation of some peak), then by ``L``,
+        so every peak gets its best few explanations before any peak gets many. A chair seen by
+        two keypoints whose peaks a phantom (those two plus a neighbour's) explains better is
+        ranked last by ``"explain"``; ``"coverage"`` keeps it once its peaks' ranks come up.
     threads : int
         torch threads during the solves (restored afterwards). The batches are many tiny
         systems: on a shared 2-core machine one thread was measured 16x faster than two.
@@ -141,16 +165,22 @@ class CandidateConfig:
     tau_u: float | None = None
     merge_m: float = 0.10
     merge_deg: float = 15.0
-    max_candidates: int = 100
+    max_candidates: int = 150
     max_peaks: int = 40
     chunk: int = 40000
     threads: int = 1
     pair_gate_m: float | None = 0.75
     refine_max_step: tuple[float, float, float, float] = (0.05, 5.0, 0.05, 0.25)
     refine_radius: tuple[float, float] | None = None
-    depth_scales: tuple[float, ...] = (0.85, 0.9, 0.95, 1.05, 1.1, 1.15)
+    depth_scales: tuple[float, ...] = (0.75, 0.85, 0.9, 0.95, 1.05, 1.1, 1.15, 1.3)
     floor_height_m: float = 0.1
     cap_explain_px: float | None = 6.0
+    depth_step_m: float | None = 0.12
+    depth_max_hypotheses: int = 24
+    vertical_pair_m: float | None = 0.1
+    vertical_starts: int = 24
+    keep_unrefined: bool = False
+    cap_rule: str = "coverage"
 
     def __post_init__(self) -> None:
         for f in ("alpha1", "alpha2", "max_init_rms", "distinct_m", "distinct_deg", "merge_m", "merge_deg"):
@@ -165,6 +195,15 @@ class CandidateConfig:
             raise ValueError(f"CandidateConfig.scale_range must be 0 < lo < hi, got {self.scale_range}")
         if self.cap_explain_px is not None and not (math.isfinite(self.cap_explain_px) and self.cap_explain_px > 0):
             raise ValueError(f"CandidateConfig.cap_explain_px must be finite and > 0 or None, got {self.cap_explain_px}")
+        if self.cap_rule not in ("explain", "coverage"):
+            raise ValueError(f"CandidateConfig.cap_rule must be 'explain' or 'coverage', got {self.cap_rule!r}")
+        for f in ("depth_step_m", "vertical_pair_m"):
+            v = getattr(self, f)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ValueError(f"CandidateConfig.{f} must be finite and > 0 or None, got {v}")
+        for f in ("depth_max_hypotheses", "vertical_starts"):
+            if int(getattr(self, f)) < 1:
+                raise ValueError(f"CandidateConfig.{f} must be >= 1, got {getattr(self, f)}")
         for f in self.depth_scales:
             if not (math.isfinite(f) and f > 0):
                 raise ValueError(f"CandidateConfig.depth_scales must be finite and > 0, got {self.depth_scales}")
@@ -629,6 +668,12 @@ def pair_problems(
         lam = (h - C[1]) / rays[..., 1]
     hit = np.isfinite(lam) & (lam > 0)
     Pw = C + lam[..., None] * rays  # [Np,2,3]
+    # pairs one above the other (horizontally closer than vertical_pair_m in the template) leave
+    # the azimuth free: they start from `mult` times as many azimuths
+    mult = 1
+    if config.vertical_pair_m is not None and config.vertical_starts > S:
+        mult = -(-int(config.vertical_starts) // S)
+    S = S * mult
     th0 = np.arange(S) * (2 * np.pi / S)
     c, s = np.cos(th0), np.sin(th0)
     kxz = obj.template.mean_[idx][..., [0, 2]]  # [Np,2,2]
@@ -654,13 +699,18 @@ def pair_problems(
     pairs, q, idx, x0, z0 = pairs[ok_pair], q[ok_pair], idx[ok_pair], x0[ok_pair], z0[ok_pair]
     fidx = fidx[ok_pair]
     Np = len(pairs)
+    active = np.broadcast_to(np.arange(S) % mult == 0, (Np, S)).copy()
+    if mult > 1:
+        kxz0 = obj.template.mean_[idx][..., [0, 2]]
+        active |= (np.linalg.norm(kxz0[:, 0] - kxz0[:, 1], axis=-1) < config.vertical_pair_m)[:, None]
 
     params0 = np.zeros((Np, S, 4 + obj.n_shape))
     params0[..., 0] = x0
     params0[..., 1] = z0
     params0[..., 2] = th0[None]
     params0[..., 3] = 1.0
-    return {"pairs": pairs, "flat_index": fidx, "peaks": flat, "q": q, "kp": idx, "starts": params0}
+    return {"pairs": pairs, "flat_index": fidx, "peaks": flat, "q": q, "kp": idx, "starts": params0,
+            "active": active}
 
 
 def propose_pairs(
@@ -688,9 +738,12 @@ def _propose(obj, camera, peaks, config, heatmaps):
     pairs, fidx, flat, q, idx, params0 = (prob[k] for k in ("pairs", "flat_index", "peaks", "q", "kp", "starts"))
     Np, S = params0.shape[:2]
     model = _Model(obj.template, camera, torch.float64)
-    P_, cost = solve_pairs(
-        obj, camera, np.repeat(q, S, axis=0), np.repeat(idx, S, axis=0),
-        params0.reshape(Np * S, model.P), config, _model=model,
+    act = prob["active"].reshape(-1)
+    P_ = params0.reshape(Np * S, model.P).copy()
+    cost = np.full(Np * S, np.inf)
+    P_[act], cost[act] = solve_pairs(
+        obj, camera, np.repeat(q, S, axis=0)[act], np.repeat(idx, S, axis=0)[act],
+        P_[act], config, _model=model,
     )
     P_ = P_.reshape(Np, S, model.P)
     cost = cost.reshape(Np, S)
@@ -722,13 +775,13 @@ def _propose(obj, camera, peaks, config, heatmaps):
         raised = (h_kp > config.floor_height_m).all(1)[pi]
         hp = np.flatnonzero(raised)
         if len(hp):
-            f = np.asarray(config.depth_scales, dtype=np.float64)
-            F = len(f)
+            Cc = camera.center
+            ff, rep = _depth_factors(config, h_kp[pi[hp]].mean(1) * sel[hp, 3],
+                                     np.hypot(sel[hp, 0] - Cc[0], sel[hp, 1] - Cc[2]), Cc[1])
+            F = rep  # [len(hp)] hypotheses per minimum
             base = np.repeat(sel[hp], F, 0)
-            ff = np.tile(f, len(hp))
             # start along the camera ray: the pair's mean height h becomes f h, so its floor
             # distance from the camera scales by (Hc - f h) / (Hc - h)
-            Cc = camera.center
             hm = np.repeat(h_kp[pi[hp]].mean(1) * sel[hp, 3], F)
             with np.errstate(divide="ignore", invalid="ignore"):
                 g = (Cc[1] - ff * hm) / (Cc[1] - hm)
@@ -751,6 +804,38 @@ def _propose(obj, camera, peaks, config, heatmaps):
     src = pairs[pi].copy()
     src[..., 1] = flat[fidx[pi], 3].astype(np.int64)  # index in the caller's peak list
     return _make(obj, model, sel, L=np.full(len(sel), np.nan), L_init=c_sel, source=src), locked
+
+
+def _depth_factors(config: CandidateConfig, h: np.ndarray, dist: np.ndarray, cam_h: float):
+    """Scale factors of the depth hypotheses: ``(factors [sum(n)], n [M])`` for ``M`` minima
+    whose pairs sit at mean height ``h`` (m) and floor distance ``dist`` (m) from a camera at
+    height ``cam_h``.
+
+    ``config.depth_scales`` always; with ``config.depth_step_m``, more factors within their range
+    so that neighbouring hypotheses lie at most that far apart on the floor (scaling the object
+    by ``df`` moves it ``dist h df / |cam_h - h|`` along the ray: 5% is 0.25 m at 4 m for a
+    chair's back top, 0.08 m for its seat).
+    """
+    f0 = np.unique(np.asarray(config.depth_scales, dtype=np.float64))
+    M = len(h)
+    if config.depth_step_m is None or len(f0) < 2:
+        return np.tile(f0, M), np.full(M, len(f0), np.int64)
+    lo, hi = float(f0[0]), float(f0[-1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        df = config.depth_step_m * np.abs(cam_h - h) / (dist * h)
+    df = np.where(np.isfinite(df) & (df > 0), df, np.inf)
+    # at most depth_max_hypotheses per minimum, whatever the geometry
+    n = np.clip(np.ceil((hi - lo) / np.maximum(df, 1e-6)).astype(np.int64) + 1, len(f0),
+                max(config.depth_max_hypotheses - len(f0), len(f0)))
+    out = []
+    for m in range(M):
+        if n[m] <= len(f0):
+            out.append(f0)
+        else:
+            g = np.union1d(f0, np.linspace(lo, hi, int(n[m])))
+            out.append(g[np.abs(g - 1.0) > 1e-9])  # 1.0 is the free fit itself
+    cnt = np.asarray([len(o) for o in out], np.int64)
+    return np.concatenate(out), cnt
 
 
 def solve_pairs(
@@ -1095,13 +1180,63 @@ def _refine(obj, camera, heatmaps, candidates, config, *, fixed=None, priors=Non
     r, _, valid = make_fun(maps0)(p)
     L = torch.where(valid, (r * r).sum(-1), torch.full_like(r[:, 0], math.inf)).numpy()
     P_ = p.numpy()
-    res = _make(obj, model, P_, L=L, L_init=candidates.L_init, source=candidates.source)
+    L_init, source = candidates.L_init, candidates.source
+    if filter and config.keep_unrefined:
+        # the unrefined pair fits compete too: in crowded images the refinement of a chair seen
+        # by few keypoints can walk onto a neighbour's peaks, losing its only good hypothesis
+        r0, _, v0 = make_fun(maps0)(p_all)
+        L0 = torch.where(v0, (r0 * r0).sum(-1), torch.full_like(r0[:, 0], math.inf)).numpy()
+        P_ = np.concatenate([P_, params])
+        L = np.concatenate([L, L0])
+        L_init = np.concatenate([L_init, L_init])
+        source = np.concatenate([source, source])
+    res = _make(obj, model, P_, L=L, L_init=L_init, source=source)
     if not filter:
         return res
     ok = np.isfinite(L) & (L < config.tau(K))
     ok &= (P_[:, 3] > config.scale_range[0]) & (P_[:, 3] < config.scale_range[1])
     res = res.select(ok)
     return _merge(res, config, obj.azimuth_symmetry, peaks if config.cap_explain_px is not None else None)
+
+
+def _matched_peaks(uv: np.ndarray, peaks: Sequence[np.ndarray], radius: float) -> np.ndarray:
+    """``[n, K]`` int: for each candidate (rows of ``uv [n, K, 2]``) and keypoint, the flat index
+    of the nearest peak of that type within ``radius`` px, or -1."""
+    n, K = uv.shape[:2]
+    M = np.full((n, K), -1, np.int64)
+    off = 0
+    for k in range(K):
+        pk = np.asarray(peaks[k], dtype=np.float64).reshape(-1, np.shape(peaks[k])[-1] if np.size(peaks[k]) else 2)
+        if len(pk):
+            d = np.linalg.norm(uv[:, k, None, :] - pk[None, :, :2], axis=-1)  # [n, m]
+            d = np.where(np.isfinite(d), d, np.inf)
+            j = np.argmin(d, 1)
+            M[:, k] = np.where(d[np.arange(n), j] < radius, off + j, -1)
+            off += len(pk)
+    return M
+
+
+def _coverage_rank(uv: np.ndarray, peaks: Sequence[np.ndarray], radius: float) -> np.ndarray:
+    """``[n]`` int: for candidates best ``L`` first, the best rank a candidate has among the
+    candidates matching one of its peaks (0: the best explanation of some peak). Filling the
+    cap by this rank, then ``L``, gives every peak its best few explanations before any peak
+    gets many."""
+    M = _matched_peaks(uv, peaks, radius)
+    n = len(M)
+    m = M >= 0
+    if not m.any():
+        return np.zeros(n, np.int64)
+    rows, cols = np.nonzero(m)
+    ids = M[rows, cols]
+    # rank of each (candidate, peak) among that peak's candidates: rows are sorted by L already
+    o = np.lexsort((rows, ids))
+    ids_o, rows_o = ids[o], rows[o]
+    first = np.r_[0, np.flatnonzero(np.diff(ids_o)) + 1]
+    start = np.repeat(first, np.diff(np.r_[first, len(ids_o)]))
+    rk = np.arange(len(ids_o)) - start
+    best = np.full(n, np.iinfo(np.int64).max // 2, np.int64)
+    np.minimum.at(best, rows_o, rk)
+    return best
 
 
 def _explained_away(uv: np.ndarray, peaks: Sequence[np.ndarray], radius: float) -> np.ndarray:
@@ -1150,8 +1285,12 @@ def _merge(c: Candidates, config: CandidateConfig, symmetry: int = 1, peaks=None
         alive[i] = False
     keep = order[np.asarray(keep, dtype=np.int64)]  # survivors, best L first
     if peaks is not None and len(keep) > config.max_candidates:
-        dom = _explained_away(c.keypoints_2d[keep], peaks, float(config.cap_explain_px))
-        pos = np.concatenate([np.flatnonzero(~dom), np.flatnonzero(dom)])[: config.max_candidates]
+        if config.cap_rule == "coverage":
+            rk = _coverage_rank(c.keypoints_2d[keep], peaks, float(config.cap_explain_px))
+            pos = np.argsort(rk, kind="stable")[: config.max_candidates]
+        else:
+            dom = _explained_away(c.keypoints_2d[keep], peaks, float(config.cap_explain_px))
+            pos = np.concatenate([np.flatnonzero(~dom), np.flatnonzero(dom)])[: config.max_candidates]
         keep = keep[np.sort(pos)]
     return c.select(keep)
 

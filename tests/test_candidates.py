@@ -139,7 +139,8 @@ def test_recall_on_random_scenes(chair, cam):
 
 def test_batched_matches_scipy_reference(chair, cam):
     gts, pk = _scene(chair, cam, 3, 5)
-    prob = pair_problems(chair, cam, pk)
+    prob = pair_problems(chair, cam, pk, CandidateConfig(vertical_pair_m=None))  # every start active
+    assert prob["active"].all()
     rng = np.random.default_rng(0)
     Np, S = prob["starts"].shape[:2]
     pick = rng.choice(Np * S, 12, replace=False)
@@ -282,3 +283,54 @@ def test_cap_explain_ranks_by_L_among_the_kept(chair, cam):
     assert all(np.any(full.L == v) for v in c.L)  # picks among the same merge's survivors
     with pytest.raises(ValueError, match="cap_explain_px"):
         CandidateConfig(cap_explain_px=0.0)
+
+
+def test_depth_factors_dense_where_depth_is_sensitive():
+    cfg = CandidateConfig(depth_scales=(0.8, 0.9, 1.1, 1.2), depth_step_m=0.15, depth_max_hypotheses=30)
+    # back top (0.85 m) at 4 m from a 1.5 m camera: 5% of scale moves it 0.26 m, so the grid
+    # must be finer than the given factors; a seat pair (0.45 m) at 1 m keeps the given ones
+    f, n = C._depth_factors(cfg, np.array([0.85, 0.45]), np.array([4.0, 1.0]), 1.5)
+    assert n[1] == 4 and n[0] > 4 and len(f) == n.sum()
+    fb = f[: n[0]]
+    assert fb.min() >= 0.8 - 1e-12 and fb.max() <= 1.2 + 1e-12 and not np.any(np.isclose(fb, 1.0))
+    step_m = np.diff(np.sort(np.r_[fb, 1.0])) * 4.0 * 0.85 / (1.5 - 0.85)
+    assert step_m.max() <= 0.15 + 1e-9
+    np.testing.assert_array_equal(f[n[0]:], [0.8, 0.9, 1.1, 1.2])
+    assert set([0.8, 0.9, 1.1, 1.2]) <= set(fb.tolist())
+    # without a step: the given factors, for every minimum
+    f0, n0 = C._depth_factors(CandidateConfig(depth_scales=(0.9, 1.1), depth_step_m=None), np.array([0.85]), np.array([4.0]), 1.5)
+    np.testing.assert_array_equal(f0, [0.9, 1.1])
+    # the count is bounded whatever the geometry (camera at the keypoints' height: infinitely sensitive)
+    f1, n1 = C._depth_factors(cfg, np.array([0.85]), np.array([40.0]), 0.86)
+    assert n1[0] <= 30
+
+
+def test_coverage_rank():
+    peaks = [np.array([[10.0, 10.0], [100.0, 100.0]]), np.array([[50.0, 50.0]])]
+    uv = np.array([
+        [[10, 10], [50, 50]],  # best of peaks 0 and 2
+        [[10, 11], [50, 50]],  # second of both
+        [[100, 100], [50, 51]],  # best of peak 1 (third of peak 2)
+        [[10, 10], [0, 0]],  # third of peak 0 only
+        [[300, 0], [0, 0]],  # matches nothing: last
+    ], float)
+    np.testing.assert_array_equal(C._coverage_rank(uv, peaks, 3.0)[:4], [0, 1, 0, 2])
+    assert C._coverage_rank(uv, peaks, 3.0)[4] > 10**6
+
+
+def test_vertical_pair_gets_more_azimuth_starts(chair, cam):
+    # a seat corner and the leg below it: the azimuth is nearly free (only the template's 2 cm
+    # offset and the shape prior pin it), so the minima stay near their starts
+    g = (0.1, 3.5, math.radians(22.0))
+    uv = cam.project(object_to_world(chair.template.mean_, *g, 1.0))
+    pk = {chair.keypoint_names[2]: uv[2:3], chair.keypoint_names[4]: uv[4:5]}
+    prob = pair_problems(chair, cam, pk, CandidateConfig())
+    assert prob["starts"].shape[1] == 24 and prob["active"].all()
+    few = C._propose(chair, cam, pk, CandidateConfig(vertical_pair_m=None), None)[0]
+    many = C._propose(chair, cam, pk, CandidateConfig(), None)[0]
+    assert _hit(many, g) and len(many) > len(few)  # more distinct azimuth minima kept
+    # a non-vertical pair keeps n_starts active starts
+    pk2 = {chair.keypoint_names[2]: uv[2:3], chair.keypoint_names[3]: uv[3:4]}
+    assert pair_problems(chair, cam, pk2, CandidateConfig())["active"].sum() == 8
+    with pytest.raises(ValueError, match="cap_rule"):
+        CandidateConfig(cap_rule="best")
