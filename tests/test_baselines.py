@@ -159,6 +159,42 @@ def test_bank_file_errors(tmp_path):
         ExemplarBank.load(bad)
 
 
+def _tiny_bank(mu):
+    from seethrough_pgm.baselines.exemplar import TEMPLATE_BLOCKS, ExemplarBank
+
+    R, C = TEMPLATE_BLOCKS
+    rng = np.random.default_rng(0)
+    return ExemplarBank(rng.normal(size=(1, R, C, 36)).astype(np.float32), np.zeros(1, np.float32),
+                        np.ones(1, np.float32), ("chair/office/161576974",), np.zeros(1, np.float32),
+                        np.full(1, 15.0, np.float32), np.array([[4, 4, 52, 68]], np.float32),
+                        np.zeros(1, np.float32), np.ones(1, np.float32), 1.0, {}, mu=mu)
+
+
+def test_bank_keeps_mu_and_pads_the_border(tmp_path):
+    from seethrough_pgm.baselines.exemplar import ExemplarBank, ExemplarDetector
+
+    mu = np.linspace(0.0, 0.3, 36).astype(np.float32)
+    _tiny_bank(mu).save(tmp_path / "b.npz")
+    back = ExemplarBank.load(tmp_path / "b.npz")
+    assert np.allclose(back.mu, mu)
+    img = np.random.default_rng(1).integers(0, 255, (96, 128, 3), dtype=np.uint8)
+    flat = ExemplarDetector(back, pad=0.0, scales=[1.0], object_class=False)
+    b0, *_ = flat.scores(img, min_score=-np.inf)
+    padded = ExemplarDetector(back, pad=0.4, scales=[1.0], object_class=False)
+    assert padded.pad == (3, 2)
+    b1, z1, _, where = padded.scores(img, min_score=-np.inf)
+    # windows inside the image are the unpadded ones, the padded grid adds windows past the border
+    assert b0.min() >= -0.5 and b0[:, 2].max() <= 128 and len(b1) > len(b0)
+    assert b1[:, 0].min() < -8 and b1[:, 3].max() > 96 + 8
+    inside = (where[:, 1] >= 3) & (where[:, 2] >= 2)
+    inside &= (where[:, 1] < 3 + 11 - 8 + 1) & (where[:, 2] < 2 + 15 - 6 + 1)
+    z0 = flat.scores(img, min_score=-np.inf)[1]
+    assert np.allclose(np.sort(z1[inside]), np.sort(z0), atol=1e-4)
+    # a bank without mu cannot pad
+    assert ExemplarDetector(_tiny_bank(None), pad=0.4, scales=[1.0], object_class=False).pad == (0, 0)
+    with pytest.raises(ValueError, match="pad must lie"):
+        ExemplarDetector(back, pad=1.5, object_class=False)
+
 # ------------------------------------------------------------------ registry
 def test_registry_names():
     assert METHODS == ("seethrough", "no-pairwise", "single-iteration", "detector", "exemplar")
