@@ -429,7 +429,7 @@ class ExemplarDetector:
 
     def __init__(self, bank: ExemplarBank, views: ExemplarBank | None = None,
                  threshold: float | None = None, scales: Sequence[float] | None = None,
-                 pad: float = 0.0, nms_iou: float = 0.5, max_detections: int = 30,
+                 pad: float = 0.0, nms_iou: float = 0.65, max_detections: int = 30,
                  object_class=None) -> None:
         import torch
 
