@@ -85,7 +85,8 @@ def main(argv=None) -> int:
     ap.add_argument("--detector", choices=("gt", "simulated"), default="gt")
     ap.add_argument("--feed", choices=("visible", "all"), default="visible",
                     help="gt detector: feed visible keypoints only, or all in-image ones")
-    ap.add_argument("--cap", type=int, default=100, help="candidates per image (max_candidates)")
+    ap.add_argument("--cap", type=int, default=None,
+                    help="candidates per image (max_candidates; default: the config's, 150)")
     ap.add_argument("--depth-scales", type=str, default=None,
                     help="comma-separated CandidateConfig.depth_scales (default: the config's)")
     ap.add_argument("--explain-px", type=str, default=None,
@@ -108,12 +109,13 @@ def main(argv=None) -> int:
     if args.template_variance is None:
         obj = chair_class(priors=False)
     else:
-        from seethrough_pgm.objects import procedural_models
+        from seethrough_pgm.objects import CHAIR_KEYPOINTS, procedural_models
         from seethrough_pgm.template import DeformableTemplate
 
         kp3, ids, _ = procedural_models("chair", 400, 0)
-        obj = chair_class(DeformableTemplate(variance=args.template_variance).fit(kp3, ids))
-    kw = {"max_candidates": args.cap}
+        tpl = DeformableTemplate(args.template_variance, CHAIR_KEYPOINTS, "chair").fit(kp3, ids)
+        obj = chair_class(tpl)
+    kw = {} if args.cap is None else {"max_candidates": args.cap}
     if args.depth_scales is not None:
         kw["depth_scales"] = tuple(float(v) for v in args.depth_scales.split(",") if v.strip())
     if args.explain_px is not None:
@@ -168,7 +170,7 @@ def main(argv=None) -> int:
         "detector": args.detector, "feed": args.feed if args.detector == "gt" else None,
         "images": n_imgs, "chairs_with_2_visible_keypoints": int(len(hits)),
         "recall_0.15m_15deg": round(float(hits.mean()), 4) if len(hits) else None,
-        "cap_per_image": args.cap,
+        "cap_per_image": cfg.max_candidates,
         "depth_scales": list(cfg.depth_scales),
         "cap_explain_px": cfg.cap_explain_px,
         "template_components": int(obj.n_shape),
