@@ -38,10 +38,12 @@ def problems(n: int, seed: int = 0):
         pr = pair_problems(obj, cam, [np.asarray(p).reshape(-1, 2) for p in pts], CandidateConfig())
         if pr is None:
             continue
+        # only the starts the pipeline solves (vertical pairs get more azimuths than others)
         S = pr["starts"].shape[1]
-        qs.append(np.repeat(pr["q"], S, 0))
-        kps.append(np.repeat(pr["kp"], S, 0))
-        starts.append(pr["starts"].reshape(-1, pr["starts"].shape[-1]))
+        act = np.asarray(pr["active"]).reshape(-1)
+        qs.append(np.repeat(pr["q"], S, 0)[act])
+        kps.append(np.repeat(pr["kp"], S, 0)[act])
+        starts.append(pr["starts"].reshape(-1, pr["starts"].shape[-1])[act])
         total += len(qs[-1])
     return obj, cam, np.concatenate(qs)[:n], np.concatenate(kps)[:n], np.concatenate(starts)[:n]
 
