@@ -16,10 +16,9 @@ from seethrough_pgm.keypoints.detector import DEFAULT_WEIGHTS
 
 # Floors well above chance (uniform random peaks, as many as the detector gives, find about 5%
 # of the keypoints within 5% of the width) and below what the shipped weights measure on this
-# set (recall visible 0.64, precision 0.55). NOTE: the example floor (0.7) is NOT met:
-# the weights are under-trained (about 45 CPU-minutes), see docs/keypoints.md.
-FLOOR_RECALL_VISIBLE = 0.5
-FLOOR_PRECISION = 0.4
+# set (recall visible 0.77, precision 0.62 at the shipped threshold 0.35).
+FLOOR_RECALL_VISIBLE = 0.7
+FLOOR_PRECISION = 0.5
 
 @pytest.fixture(scope="module")
 def detector():
