@@ -195,6 +195,27 @@ def test_bank_keeps_mu_and_pads_the_border(tmp_path):
     with pytest.raises(ValueError, match="pad must lie"):
         ExemplarDetector(back, pad=1.5, object_class=False)
 
+def test_build_bank_pools_all_models_but_keeps_few():
+    from seethrough_pgm.baselines.exemplar import build_bank, render_view
+
+    plain, _ = render_view("chair/office/161576974", 0.5, 20.0)
+    again, _ = render_view("chair/office/161576974", 0.5, 20.0, look_seed=3)
+    assert not np.array_equal(plain, again)  # the random look is another look
+    kw = dict(models_per_style=2, n_azimuth=2, elevations=(20.0,), n_negatives=2, progress=False,
+              look="random")
+    full, views = build_bank(**kw)
+    few, views_few = build_bank(**kw, keep_models_per_style=1)
+    assert len(full) == 7 * 2 * 2 and len(few) == 7 * 1 * 2 and len(views) == len(views_few) == 2
+    # the views pool every model whatever is kept, and the kept exemplars are the full bank's
+    assert np.allclose(views.weights, views_few.weights)
+    idx = [full.model_ids.index(m) + (0 if a == full.alpha[full.model_ids.index(m)] else 1)
+           for m, a in zip(few.model_ids, few.alpha, strict=True)]
+    assert np.allclose(full.weights[idx], few.weights) and np.array_equal(full.view[idx], few.view)
+    assert set(few.model_ids) < set(full.model_ids)
+    with pytest.raises(ValueError, match="look must be"):
+        build_bank(**{**kw, "look": "shiny"})
+
+
 # ------------------------------------------------------------------ registry
 def test_registry_names():
     assert METHODS == ("seethrough", "no-pairwise", "single-iteration", "detector", "exemplar")

@@ -88,12 +88,14 @@ def hog_blocks(image: np.ndarray) -> np.ndarray:
 
 # ------------------------------------------------------------------ rendering exemplars
 def render_view(model_id: str, alpha: float, elevation_deg: float, size: int = 160,
-                distance: float = 3.0, fov_deg: float = 25.0):
+                distance: float = 3.0, fov_deg: float = 25.0, look_seed: int | None = None,
+                postprocess: bool = False):
     """Render one database model seen at observation angle ``alpha`` and elevation.
 
     The camera stands ``distance`` metres away looking at the chair's mid-height (0.45 m)
     along world +z (ray azimuth pi), so the chair's world azimuth is ``alpha + pi``. Plain
-    look, no post-processing. Returns ``(image [H, W, 3] uint8, mask [H, W] bool)``.
+    look by default; with ``look_seed`` the training renders' randomised materials and light
+    (seeded), and with ``postprocess`` also their noise, blur and JPEG. Returns ``(image [H, W, 3] uint8, mask [H, W] bool)``.
     """
     from seethrough_pgm.camera import Camera
     from seethrough_pgm.schema import Pose, Scene, SceneObject
@@ -106,7 +108,8 @@ def render_view(model_id: str, alpha: float, elevation_deg: float, size: int = 1
                       width=size, height=size, x=0.0, z=-distance)
     sc = Scene((SceneObject("chair", Pose(0.0, 0.0, float(alpha) + math.pi, 1.0), m.dims,
                             m.model_id, m.style),))
-    r = render_scene(sc, cam, rng=0, randomize=False, postprocess=False)
+    r = render_scene(sc, cam, rng=0 if look_seed is None else int(look_seed),
+                     randomize=look_seed is not None, postprocess=postprocess)
     return r.image, r.instance == 1
 
 
@@ -280,18 +283,29 @@ class ExemplarBank:
 
 def build_bank(models_per_style: int = 2, n_azimuth: int = 12, elevations: Sequence[float] = (15.0, 35.0),
                n_negatives: int = 40, seed: int = 0, ridge: float = 0.05, progress: bool = True,
-               object_class=None) -> tuple[ExemplarBank, ExemplarBank]:
+               object_class=None, look: str = "plain", exemplar_negatives: int | None = None,
+               keep_models_per_style: int | None = None) -> tuple[ExemplarBank, ExemplarBank]:
     """Render the views, estimate the negative statistics, whiten the exemplars, pool the views.
 
     Returns ``(exemplars, views)``: the exemplar bank (with each exemplar's ``view``) and the
     per-view bank of :func:`pool_views`, both calibrated on the negatives.
 
     Models: the first ``models_per_style`` database models of each style of the chair
-    template's database (procedural ids). ``ridge`` is added to Sigma's diagonal as a
-    fraction of its mean diagonal.
+    template's database (procedural ids). ``look``: ``"plain"`` (Aubry et al.'s plain
+    shading) or ``"random"`` (each view in the training renders' randomised materials and
+    light, seeded per view), ``"train"`` (that and their noise, blur and JPEG). ``ridge`` is added to Sigma's diagonal as a fraction of its mean
+    diagonal. ``exemplar_negatives``: how many of the negatives calibrate the single
+    exemplars (they only pick the model inside a detected view; default all); the views
+    are always calibrated on all. ``keep_models_per_style``: the views pool all models, but
+    only the exemplars of the first this many per style are kept (they pick the model; a
+    smaller file).
     """
+    import zlib
+
     from tqdm import tqdm
 
+    if look not in ("plain", "random", "train"):
+        raise ValueError(f"look must be 'plain', 'random' or 'train', got {look!r}")
     if object_class is None:
         from seethrough_pgm.objects import ObjectClass
 
@@ -309,41 +323,59 @@ def build_bank(models_per_style: int = 2, n_azimuth: int = 12, elevations: Seque
     S = (V * lam) @ V.T
     inv_reg = 1.0 / (lam + ridge * float(np.mean(lam)))
     R, C = TEMPLATE_BLOCKS
-    W, B, N, M, A, E, BX = [], [], [], [], [], [], []
     views = [(m, a, e) for m in chosen for e in elevations
              for a in (-math.pi + (np.arange(n_azimuth) + 0.5) * 2 * math.pi / n_azimuth)]
+    X, BX = [], []
     for mid, a, e in tqdm(views, desc="exemplars", disable=not progress, file=sys.stderr):
-        img, mask = render_view(mid, float(a), float(e))
+        ls = None if look == "plain" else zlib.crc32(f"{seed}/{mid}/{a:.4f}/{e:.2f}".encode())
+        img, mask = render_view(mid, float(a), float(e), look_seed=ls, postprocess=look == "train")
         win, wmask, box = _template(img, mask)
         x = hog_blocks(win).astype(np.float64)  # [R, C, 36]
         # blocks whose 16 x 16 footprint misses the chair are "don't care"
-        care = np.zeros((R, C), bool)
-        for r in range(R):
-            for c in range(C):
-                care[r, c] = wmask[CELL * r: CELL * r + 2 * CELL, CELL * c: CELL * c + 2 * CELL].any()
-        d = np.where(care[..., None], x - mu, 0.0).reshape(-1)
-        w = V @ (inv_reg * (V.T @ d))
-        W.append(w.reshape(R, C, 36))
-        B.append(-float(w.reshape(R, C, 36).reshape(-1, 36).sum(0) @ mu))
-        N.append(float(np.sqrt(w @ S @ w)))
-        M.append(mid)
-        A.append(float(a))
-        E.append(float(e))
+        m = np.zeros((R + 1, C + 1), bool)
+        m[: wmask.shape[0] // CELL, : wmask.shape[1] // CELL] = wmask[: (R + 1) * CELL, : (C + 1) * CELL].reshape(
+            R + 1, CELL, C + 1, CELL).any((1, 3))
+        care = m[:-1, :-1] | m[1:, :-1] | m[:-1, 1:] | m[1:, 1:]
+        X.append(np.where(care[..., None], x - mu, 0.0).reshape(-1))
         BX.append(box)
+    Dm = np.array(X)  # [E, R*C*36]
+    Wf = ((Dm @ V) * inv_reg) @ V.T
+    W = Wf.reshape(len(views), R, C, 36)
+    B = -(W.reshape(len(views), -1, 36).sum(1) @ mu)
+    N = np.sqrt(np.einsum("ei,ij,ej->e", Wf, S, Wf))
     meta = {"models_per_style": models_per_style, "n_azimuth": n_azimuth,
             "elevations": list(map(float, elevations)), "n_negatives": n_negatives, "seed": seed,
-            "ridge": ridge, "template_blocks": list(TEMPLATE_BLOCKS), "cell": CELL,
-            "n_exemplars": len(M), "models": chosen}
-    E_ = len(M)
-    bank = ExemplarBank(np.array(W, np.float32), np.array(B, np.float32), np.array(N, np.float32),
-                        tuple(M), np.array(A, np.float32), np.array(E, np.float32),
+            "ridge": ridge, "template_blocks": list(TEMPLATE_BLOCKS), "cell": CELL, "look": look,
+            "exemplar_negatives": exemplar_negatives, "keep_models_per_style": keep_models_per_style,
+            "n_exemplars": len(views), "models": chosen}
+    E_ = len(views)
+    bank = ExemplarBank(W.astype(np.float32), B.astype(np.float32), N.astype(np.float32),
+                        tuple(v[0] for v in views), np.array([v[1] for v in views], np.float32),
+                        np.array([v[2] for v in views], np.float32),
                         np.array(BX, np.float32), np.zeros(E_, np.float32), np.ones(E_, np.float32),
                         1.0, meta, mu=mu.astype(np.float32))
-    cmu, cq = negative_calibration(bank, negs, progress=progress)
+    views_bank, of = pool_views(bank, S)
+    vmu, vq = negative_calibration(views_bank, negs, progress=progress)
+    if keep_models_per_style is not None:
+        # the views pool every model; the kept exemplars only pick the lifted model
+        kept = {i for st in sorted(by_style) for i in by_style[st][:keep_models_per_style]}
+        sel = np.array([m in kept for m in bank.model_ids])
+        bank = _subset(bank, sel)
+        of = of[sel]
+        bank = replace(bank, meta={**meta, "n_exemplars": int(sel.sum()),
+                                   "kept_models": sorted(kept, key=chosen.index)})
+    cmu, cq = negative_calibration(bank, negs[:exemplar_negatives], progress=progress)
     bank = replace(bank, cal_mu=cmu, cal_q=cq)
-    views, of = pool_views(bank, S)
-    vmu, vq = negative_calibration(views, negs, progress=progress)
-    return replace(bank, view=of), replace(views, cal_mu=vmu, cal_q=vq)
+    return replace(bank, view=of), replace(views_bank, cal_mu=vmu, cal_q=vq)
+
+
+def _subset(bank: ExemplarBank, sel: np.ndarray) -> ExemplarBank:
+    """The exemplars ``sel`` (bool [E]) of a bank."""
+    return replace(bank, weights=bank.weights[sel], bias=bank.bias[sel], norm=bank.norm[sel],
+                   model_ids=tuple(m for m, k in zip(bank.model_ids, sel, strict=True) if k),
+                   alpha=bank.alpha[sel], elevation=bank.elevation[sel], boxes=bank.boxes[sel],
+                   cal_mu=bank.cal_mu[sel], cal_q=bank.cal_q[sel],
+                   view=None if bank.view is None else bank.view[sel])
 
 
 def pool_views(bank: ExemplarBank, S: np.ndarray | None = None) -> tuple[ExemplarBank, np.ndarray]:
@@ -768,6 +800,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--elevations", default="15,35")
     ap.add_argument("--negatives", type=int, default=40)
     ap.add_argument("--ridge", type=float, default=0.05)
+    ap.add_argument("--look", choices=("plain", "random", "train"), default="plain",
+                    help="exemplar renders: plain shading, the training renders' random looks, "
+                         "or those with their post-processing (noise, blur, JPEG)")
+    ap.add_argument("--exemplar-negatives", type=int, default=None,
+                    help="negatives calibrating the single exemplars (default: all)")
+    ap.add_argument("--keep-models-per-style", type=int, default=None,
+                    help="keep the exemplars of only this many models per style (views pool all)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--objective", choices=("locang", "box2d"), default="locang",
                     help="threshold calibration on --val: low-bin LocAng F1 (default) or 2D box F1")
@@ -791,7 +830,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"threshold {cal['threshold']:.2f} (val F1 {cal['f1']:.3f}) -> {out.with_name('exemplar_views.npz')}")
         return 0
     bank, views = build_bank(a.models_per_style, a.azimuths, [float(v) for v in a.elevations.split(",")],
-                             a.negatives, a.seed, a.ridge)
+                             a.negatives, a.seed, a.ridge, look=a.look,
+                             exemplar_negatives=a.exemplar_negatives,
+                             keep_models_per_style=a.keep_models_per_style)
     meta = dict(bank.meta)
     meta["command"] = "python -m seethrough_pgm.baselines.exemplar " + " ".join(
         shlex.quote(v) for v in (argv if argv is not None else sys.argv[1:]))
