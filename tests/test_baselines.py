@@ -201,19 +201,18 @@ def test_build_bank_pools_all_models_but_keeps_few():
     plain, _ = render_view("chair/office/161576974", 0.5, 20.0)
     again, _ = render_view("chair/office/161576974", 0.5, 20.0, look_seed=3)
     assert not np.array_equal(plain, again)  # the random look is another look
-    kw = dict(models_per_style=2, n_azimuth=2, elevations=(20.0,), n_negatives=2, progress=False,
-              look="random")
-    full, views = build_bank(**kw)
-    few, views_few = build_bank(**kw, keep_models_per_style=1)
-    assert len(full) == 7 * 2 * 2 and len(few) == 7 * 1 * 2 and len(views) == len(views_few) == 2
-    # the views pool every model whatever is kept, and the kept exemplars are the full bank's
-    assert np.allclose(views.weights, views_few.weights)
-    idx = [full.model_ids.index(m) + (0 if a == full.alpha[full.model_ids.index(m)] else 1)
-           for m, a in zip(few.model_ids, few.alpha, strict=True)]
-    assert np.allclose(full.weights[idx], few.weights) and np.array_equal(full.view[idx], few.view)
-    assert set(few.model_ids) < set(full.model_ids)
+    few, views = build_bank(models_per_style=2, n_azimuth=2, elevations=(20.0,), n_negatives=1,
+                            progress=False, look="random", keep_models_per_style=1)
+    assert len(few) == 7 * 1 * 2 and len(views) == 2 and len(few.meta["models"]) == 14
+    assert set(few.model_ids) == set(few.meta["kept_models"]) and len(set(few.model_ids)) == 7
+    # the views pool all 14 models, not only the 7 kept: their mean is another classifier
+    for v in range(2):
+        kept_mean = few.weights[few.view == v].mean(0)
+        assert kept_mean.shape == views.weights[v].shape
+        assert not np.allclose(kept_mean, views.weights[v], atol=1e-3)
+    assert np.all(few.cal_q > few.cal_mu) and np.all(views.cal_q > views.cal_mu)
     with pytest.raises(ValueError, match="look must be"):
-        build_bank(**{**kw, "look": "shiny"})
+        build_bank(look="shiny")
 
 
 # ------------------------------------------------------------------ registry

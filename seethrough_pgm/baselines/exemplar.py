@@ -11,13 +11,18 @@ the covariance ``Sigma`` of every window, and each exemplar ``x`` gives
 chair. Scores are LDA z-scores ``(w . f - w . mu) / sqrt(w' Sigma w)`` (unit variance on
 negatives), comparable across exemplars.
 
-Matching slides every exemplar over a HOG pyramid of the image (one ``torch`` convolution per
-scale), keeps the best exemplar per window, thresholds, and suppresses overlaps (greedy
+The shipped views are rendered in the training renders' look (random materials, light, noise,
+blur, JPEG) and each view's classifier pools the exemplars of 280 procedural models (LDA is
+linear in the positive mean: the whitened mean of that view); detection slides the views, and
+the exemplars of 28 of those models pick the lifted model.
+
+Matching slides the views (or every exemplar) over a HOG pyramid of the image (one ``torch``
+convolution per scale), keeps the best classifier per window, thresholds, and suppresses overlaps (greedy
 NMS). Each detection's box, model and observation angle become a 3D object by the
 least-squares fit of the projected model's box to the detected box with the pose held
 (:func:`seethrough_pgm.baselines.lift.fit_box`, position only, as the paper).
 
-The bank (weights float16, ~1 MB) ships in ``seethrough_pgm/data/baselines/exemplars.npz`` with
+The bank (weights float16, ~2 MB) ships in ``seethrough_pgm/data/baselines/exemplars.npz`` with
 the command and seed in ``exemplars.json``; ``python -m seethrough_pgm.baselines.exemplar``
 rebuilds it.
 """
@@ -794,18 +799,18 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  description="render, whiten and calibrate the exemplar bank")
     ap.add_argument("--out", default=str(DEFAULT_BANK))
     ap.add_argument("--val", help="dataset folder (val split) to calibrate the threshold on")
-    ap.add_argument("--n-val", type=int, default=60)
-    ap.add_argument("--models-per-style", type=int, default=2)
+    ap.add_argument("--n-val", type=int, default=120)
+    ap.add_argument("--models-per-style", type=int, default=40)
     ap.add_argument("--azimuths", type=int, default=12)
     ap.add_argument("--elevations", default="15,35")
     ap.add_argument("--negatives", type=int, default=40)
     ap.add_argument("--ridge", type=float, default=0.05)
-    ap.add_argument("--look", choices=("plain", "random", "train"), default="plain",
+    ap.add_argument("--look", choices=("plain", "random", "train"), default="train",
                     help="exemplar renders: plain shading, the training renders' random looks, "
                          "or those with their post-processing (noise, blur, JPEG)")
-    ap.add_argument("--exemplar-negatives", type=int, default=None,
-                    help="negatives calibrating the single exemplars (default: all)")
-    ap.add_argument("--keep-models-per-style", type=int, default=None,
+    ap.add_argument("--exemplar-negatives", type=int, default=8,
+                    help="negatives calibrating the single exemplars (views: all --negatives)")
+    ap.add_argument("--keep-models-per-style", type=int, default=4,
                     help="keep the exemplars of only this many models per style (views pool all)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--objective", choices=("locang", "box2d"), default="locang",
