@@ -87,6 +87,10 @@ def main(argv=None) -> int:
                     help="gt detector: feed visible keypoints only, or all in-image ones")
     ap.add_argument("--cap", type=int, default=None,
                     help="candidates per image (max_candidates; default: the config's, 150)")
+    ap.add_argument("--caps", type=str, default=None,
+                    help="comma-separated caps measured in one run (coverage cap only): candidates are "
+                         "generated uncapped and each cap applied afterwards, exactly as max_candidates "
+                         "would; the top-level figures are the first cap's, every cap's under by_cap")
     ap.add_argument("--depth-scales", type=str, default=None,
                     help="comma-separated CandidateConfig.depth_scales (default: the config's)")
     ap.add_argument("--explain-px", type=str, default=None,
@@ -97,6 +101,7 @@ def main(argv=None) -> int:
                     help="refit the chair template on 400 procedural chairs (seed 0) keeping this variance "
                          "(default: the shipped template)")
     ap.add_argument("--limit", type=int, default=None, help="at most this many images")
+    ap.add_argument("--images", type=str, default=None, help="only these image indices (comma-separated)")
     ap.add_argument("--out", type=Path, default=None, help="write the figures as JSON")
     args = ap.parse_args(argv)
 
@@ -125,6 +130,19 @@ def main(argv=None) -> int:
         v = json.loads(val)
         kw[key.strip()] = tuple(v) if isinstance(v, list) else v
     cfg = CandidateConfig(**kw)
+    caps = [cfg.max_candidates]
+    if args.caps:
+        from dataclasses import replace
+
+        from seethrough_pgm.candidates import _class_peaks, _coverage_rank
+
+        if cfg.cap_explain_px is None or cfg.cap_rule != "coverage":
+            raise SystemExit("--caps needs the coverage cap (cap_explain_px set, cap_rule 'coverage')")
+        caps = [int(v) for v in args.caps.split(",") if v.strip()]
+        cfg = replace(cfg, max_candidates=caps[0])
+        gen_cfg = replace(cfg, max_candidates=10**9)
+    else:
+        gen_cfg = cfg
     if args.detector == "simulated":
         if args.data is None:
             raise SystemExit("--detector simulated needs --data (annotations)")
@@ -132,10 +150,16 @@ def main(argv=None) -> int:
 
         det = SimulatedDetector()
     it = _dataset(args.data) if args.data is not None else _generated(args.scenes, args.seed)
-    hits, bins, nvis, backonly, n_cand, times, n_imgs = [], [], [], [], [], [], 0
+    hits = {cap: [] for cap in caps}
+    n_cand = {cap: [] for cap in caps}
+    bins, nvis, backonly, times, n_imgs, i_img = [], [], [], [], 0, -1
+    wanted = None if args.images is None else {int(v) for v in args.images.split(",") if v.strip()}
     for cam, objs, ann in tqdm(it, desc="images", unit="img", total=args.limit or args.scenes, mininterval=2.0):
         if args.limit is not None and n_imgs >= args.limit:
             break
+        i_img += 1
+        if wanted is not None and i_img not in wanted:
+            continue
         n_imgs += 1
         if args.detector == "gt":
             pk = [[] for _ in range(obj.n_keypoints)]
@@ -149,35 +173,59 @@ def main(argv=None) -> int:
             hm = det.heatmaps(ann).select(obj.channels, cls="chair" if det.cls == "chair" else None)
             pk = find_peaks(hm)  # the keypoint stage's default threshold and NMS radius
         t0 = time.perf_counter()
-        c = generate_candidates(obj, cam, pk, hm, cfg)
+        c_all = generate_candidates(obj, cam, pk, hm, gen_cfg)
+        if args.caps:
+            # the coverage cap of _merge, applied to the uncapped survivors (sorted by L)
+            rk = _coverage_rank(c_all.keypoints_2d, _class_peaks(obj, pk, hm, cfg.max_peaks), float(cfg.cap_explain_px))
+            order = np.argsort(rk, kind="stable")
         times.append(time.perf_counter() - t0)
-        n_cand.append(len(c))
-        for pose, _, vis, b, _ in objs:
+        for cap in caps:
+            c = c_all if not args.caps or len(c_all) <= cap else c_all.select(np.sort(order[:cap]))
+            n_cand[cap].append(len(c))
+            for pose, _, vis, _, _ in objs:
+                if vis.sum() < 2:
+                    continue
+                d = np.hypot(c.x - pose[0], c.z - pose[1])
+                a = np.abs(_wrap(c.theta - pose[2]))
+                hits[cap].append(bool(np.any((d < 0.15) & (a < math.radians(15)))))
+        for _pose, _, vis, b, _ in objs:
             if vis.sum() < 2:
                 continue
-            d = np.hypot(c.x - pose[0], c.z - pose[1])
-            a = np.abs(_wrap(c.theta - pose[2]))
-            hits.append(bool(np.any((d < 0.15) & (a < math.radians(15)))))
             bins.append(b)
             nvis.append(int(vis.sum()))
             backonly.append(bool(vis[:2].all() and not vis[2:].any()))
-    hits = np.asarray(hits)
-    bins = np.asarray(bins)
-    nvis = np.asarray(nvis)
-    backonly = np.asarray(backonly, bool)
+    by_cap = {cap: _summary(np.asarray(hits[cap]), np.asarray(n_cand[cap]), np.asarray(bins), np.asarray(nvis),
+                            np.asarray(backonly, bool)) for cap in caps}
     res = {
         "source": str(args.data) if args.data else f"generated layouts, seed {args.seed}",
         "detector": args.detector, "feed": args.feed if args.detector == "gt" else None,
-        "images": n_imgs, "chairs_with_2_visible_keypoints": int(len(hits)),
-        "recall_0.15m_15deg": round(float(hits.mean()), 4) if len(hits) else None,
+        "images": n_imgs, "chairs_with_2_visible_keypoints": int(len(bins)),
+        "recall_0.15m_15deg": by_cap[caps[0]]["recall_0.15m_15deg"],
         "cap_per_image": cfg.max_candidates,
         "depth_scales": list(cfg.depth_scales),
         "cap_explain_px": cfg.cap_explain_px,
         "template_components": int(obj.n_shape),
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
+        "seconds_per_image_mean": round(float(np.mean(times)), 3),
+    }
+    res.update({k: v for k, v in by_cap[caps[0]].items() if k != "recall_0.15m_15deg"})
+    if args.caps:
+        res["caps_note"] = ("generated uncapped, each cap applied afterwards (the coverage cap of "
+                            "CandidateConfig.max_candidates); seconds are the uncapped run's")
+        res["by_cap"] = {str(cap): by_cap[cap] for cap in caps}
+    print(json.dumps(res, indent=1))
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(res, indent=1) + "\n")
+    return 0
+
+
+def _summary(hits, n_cand, bins, nvis, backonly) -> dict:
+    """Recall figures of one cap."""
+    res = {
+        "recall_0.15m_15deg": round(float(hits.mean()), 4) if len(hits) else None,
         "candidates_per_image_mean": round(float(np.mean(n_cand)), 1),
         "candidates_per_image_max": int(np.max(n_cand)),
-        "seconds_per_image_mean": round(float(np.mean(times)), 3),
     }
     res["recall_by_visible_keypoints"] = {
         (f"{k}" if k < 6 else "6+"): {"chairs": int(m.sum()), "recall": round(float(hits[m].mean()), 4)}
@@ -191,11 +239,7 @@ def main(argv=None) -> int:
             b: {"chairs": int((bins == b).sum()), "recall": round(float(hits[bins == b].mean()), 4)}
             for b in ("low", "medium", "heavy") if (bins == b).any()
         }
-    print(json.dumps(res, indent=1))
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(res, indent=1) + "\n")
-    return 0
+    return res
 
 
 if __name__ == "__main__":

@@ -140,6 +140,20 @@ class CandidateConfig:
         better candidate's (shifted copies of a well-seen object, explaining nothing new)
         are ranked after all others, then the cap is filled by ``L``. Without it, objects
         showing few keypoints (high ``L``: few maps agree) lose every slot in crowded images.
+    azimuth_offsets_deg : tuple of float
+        Opt-in azimuth hypotheses (default ``()``: off) for pairs of raised keypoints at
+        near-equal template heights (both above ``floor_height_m``, heights within
+        ``azimuth_equal_height_m``: the two back-top or the two front seat corners). With the
+        width free, such a pair's azimuth trades against the object's width (foreshortening),
+        and ``alpha_2 |p|^2`` pulls the width to the mean, so the fitted azimuth can be off by
+        tens of degrees. For two points at one height the rays fix the azimuth whatever the
+        height (scaling about the camera keeps the segment's direction): every kept minimum
+        and depth hypothesis of such a pair is re-solved with its azimuth locked at that
+        geometric azimuth plus each offset (degrees; ``(0,)``: the geometric one only), shape
+        and translation free (the scale stays locked where it was), and the refinement keeps
+        the azimuth locked. Recall-oriented: more candidates and time.
+    azimuth_equal_height_m : float
+        Template height difference (metres) below which a raised pair gets azimuth hypotheses.
     cap_rule : {"coverage", "explain"}
         With ``cap_explain_px``: ``"explain"`` ranks explained-away candidates last (above);
         ``"coverage"`` (default) ranks each candidate by its best rank among the candidates
@@ -181,6 +195,8 @@ class CandidateConfig:
     vertical_starts: int = 24
     keep_unrefined: bool = False
     cap_rule: str = "coverage"
+    azimuth_offsets_deg: tuple[float, ...] = ()
+    azimuth_equal_height_m: float = 0.05
 
     def __post_init__(self) -> None:
         for f in ("alpha1", "alpha2", "max_init_rms", "distinct_m", "distinct_deg", "merge_m", "merge_deg"):
@@ -204,6 +220,11 @@ class CandidateConfig:
         for f in ("depth_max_hypotheses", "vertical_starts"):
             if int(getattr(self, f)) < 1:
                 raise ValueError(f"CandidateConfig.{f} must be >= 1, got {getattr(self, f)}")
+        for f in self.azimuth_offsets_deg:
+            if not math.isfinite(f):
+                raise ValueError(f"CandidateConfig.azimuth_offsets_deg must be finite, got {self.azimuth_offsets_deg}")
+        if not (math.isfinite(self.azimuth_equal_height_m) and self.azimuth_equal_height_m >= 0):
+            raise ValueError(f"CandidateConfig.azimuth_equal_height_m must be finite and >= 0, got {self.azimuth_equal_height_m}")
         for f in self.depth_scales:
             if not (math.isfinite(f) and f > 0):
                 raise ValueError(f"CandidateConfig.depth_scales must be finite and > 0, got {self.depth_scales}")
@@ -728,13 +749,15 @@ def propose_pairs(
     return _propose(obj, camera, peaks, config, heatmaps)[0]
 
 
-def _propose(obj, camera, peaks, config, heatmaps):
-    """:func:`propose_pairs` and a ``[N]`` bool mask of the scale-locked depth hypotheses."""
+def _propose(obj, camera, peaks, config, heatmaps, with_theta: bool = False):
+    """:func:`propose_pairs` and a ``[N]`` bool mask of the scale-locked depth hypotheses (and,
+    ``with_theta``, a ``[N]`` mask of the azimuth-locked hypotheses)."""
     import torch
 
     prob = pair_problems(obj, camera, peaks, config, heatmaps)
     if prob is None:
-        return Candidates.empty(obj.name, obj.n_keypoints, obj.n_shape), np.zeros(0, bool)
+        empty = Candidates.empty(obj.name, obj.n_keypoints, obj.n_shape)
+        return (empty, np.zeros(0, bool), np.zeros(0, bool)) if with_theta else (empty, np.zeros(0, bool))
     pairs, fidx, flat, q, idx, params0 = (prob[k] for k in ("pairs", "flat_index", "peaks", "q", "kp", "starts"))
     Np, S = params0.shape[:2]
     model = _Model(obj.template, camera, torch.float64)
@@ -801,9 +824,78 @@ def _propose(obj, camera, peaks, config, heatmaps):
             c_sel = np.concatenate([c_sel, c2[g2]])
             pi = np.concatenate([pi, np.repeat(pi[hp], F)[g2]])
             locked = np.concatenate([locked, np.ones(int(g2.sum()), bool)])
+    theta_locked = np.zeros(len(sel), bool)
+    if config.azimuth_offsets_deg and len(sel):
+        sel, c_sel, pi, locked, theta_locked = _azimuth_hypotheses(
+            obj, camera, config, model, q, idx, sel, c_sel, pi, locked)
     src = pairs[pi].copy()
     src[..., 1] = flat[fidx[pi], 3].astype(np.int64)  # index in the caller's peak list
-    return _make(obj, model, sel, L=np.full(len(sel), np.nan), L_init=c_sel, source=src), locked
+    out = _make(obj, model, sel, L=np.full(len(sel), np.nan), L_init=c_sel, source=src)
+    return (out, locked, theta_locked) if with_theta else (out, locked)
+
+
+def _geometric_azimuth(obj: ObjectClass, camera: Camera, q: np.ndarray, kp: np.ndarray, height: np.ndarray):
+    """Azimuth that puts template keypoints ``kp [N, 2]`` (at one height) on the floor-plane
+    points where their rays ``q [N, 2, 2]`` meet the plane ``y = height [N]``; also those points
+    ``[N, 2, 3]`` and a ``[N]`` mask of rays that meet it in front of the camera.
+
+    The object's rotation ``R_y(theta)`` turns the object-frame segment ``k_v - k_u`` (angle
+    ``phi_o = atan2(dz, dx)``) into the world one (``phi_o - theta``), so ``theta = phi_o - phi_w``.
+    For two points at one height ``phi_w`` does not depend on the height."""
+    rays = camera.rays(q)  # [N, 2, 3]
+    C = camera.center
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = (height[:, None] - C[1]) / rays[..., 1]
+    ok = (np.isfinite(lam) & (lam > 0)).all(1)
+    Pw = C + np.where(np.isfinite(lam), lam, 0.0)[..., None] * rays
+    dw = Pw[:, 1] - Pw[:, 0]
+    ko = obj.template.mean_[kp]  # [N, 2, 3]
+    do = ko[:, 1] - ko[:, 0]
+    th = np.arctan2(do[:, 2], do[:, 0]) - np.arctan2(dw[:, 2], dw[:, 0])
+    return _wrap(th), Pw, ok
+
+
+def _azimuth_hypotheses(obj, camera, config, model, q, idx, sel, c_sel, pi, locked):
+    """Append azimuth-locked re-solves (``config.azimuth_offsets_deg``) of every minimum and
+    depth hypothesis of a raised pair at near-equal template heights."""
+    h_kp = obj.template.mean_[idx, 1]  # [Np, 2]
+    eq = (h_kp > config.floor_height_m).all(1) & (np.abs(h_kp[:, 0] - h_kp[:, 1]) <= config.azimuth_equal_height_m)
+    rows = np.flatnonzero(eq[pi])
+    theta_locked = np.zeros(len(sel), bool)
+    if not len(rows):
+        return sel, c_sel, pi, locked, theta_locked
+    s_row = sel[rows, 3]
+    hm = h_kp[pi[rows]].mean(1)
+    th_g, Pw, ok = _geometric_azimuth(obj, camera, q[pi[rows]], idx[pi[rows]], s_row * hm)
+    rows, s_row, th_g, Pw = rows[ok], s_row[ok], th_g[ok], Pw[ok]
+    off = np.radians(np.unique(np.asarray(config.azimuth_offsets_deg, dtype=np.float64)))
+    F = len(off)
+    th = _wrap(np.repeat(th_g, F) + np.tile(off, len(rows)))
+    r = np.repeat(rows, F)
+    s_r = np.repeat(s_row, F)
+    # start: the template (p = 0, scale kept) with the pair's midpoint on the rays' midpoint
+    kmid = obj.template.mean_[idx[pi[r]]].mean(1)  # [n, 3]
+    Pmid = np.repeat(Pw.mean(1), F, 0)
+    c, sn = np.cos(th), np.sin(th)
+    st = np.zeros_like(sel[r])
+    st[:, 0] = Pmid[:, 0] - s_r * (c * kmid[:, 0] + sn * kmid[:, 2])
+    st[:, 1] = Pmid[:, 2] - s_r * (-sn * kmid[:, 0] + c * kmid[:, 2])
+    st[:, 2] = th
+    st[:, 3] = s_r
+    # the start already puts both keypoints on their rays at the hypothesised height: only the
+    # shape moves (a free translation would trade the width against depth again, the image
+    # residual weighing little against alpha_2 |p|^2); the refinement then frees x, z
+    lk = np.zeros((len(st), model.P), bool)
+    lk[:, :4] = True
+    P2, c2 = solve_pairs(obj, camera, q[pi[r]], idx[pi[r]], st, config, _model=model, lock=lk)
+    a1, a2 = config.alpha1, config.alpha2
+    reg2 = a1 * (P2[:, 3] - 1) ** 2 + a2 * (P2[:, 4:] ** 2).sum(-1)
+    rms2 = np.sqrt(np.maximum(c2 - reg2, 0) / 2)
+    g2 = np.isfinite(c2) & (rms2 < config.max_init_rms)
+    g2 &= (P2[:, 3] > config.scale_range[0]) & (P2[:, 3] < config.scale_range[1])
+    n2 = int(g2.sum())
+    return (np.concatenate([sel, P2[g2]]), np.concatenate([c_sel, c2[g2]]), np.concatenate([pi, pi[r][g2]]),
+            np.concatenate([locked, locked[r][g2]]), np.concatenate([theta_locked, np.ones(n2, bool)]))
 
 
 def _depth_factors(config: CandidateConfig, h: np.ndarray, dist: np.ndarray, cam_h: float):
@@ -848,6 +940,7 @@ def solve_pairs(
     _model: Any = None,
     *,
     lock_scale: np.ndarray | None = None,
+    lock: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Solve many pair problems ``L_init`` at once (batched Levenberg-Marquardt in torch).
 
@@ -861,6 +954,8 @@ def solve_pairs(
         Initial ``(x, z, theta, s, p...)``.
     lock_scale : ndarray [N] of bool, optional
         Problems whose scale stays at its start (depth hypotheses).
+    lock : ndarray [N, 4 + k] of bool, optional
+        Parameters that stay at their start (e.g. the azimuth of azimuth hypotheses).
 
     Returns
     -------
@@ -875,7 +970,7 @@ def solve_pairs(
     q_t = torch.as_tensor(np.asarray(q, dtype=np.float64))
     idx_t = torch.as_tensor(np.asarray(kp, dtype=np.int64))
     p0 = torch.as_tensor(np.asarray(starts, dtype=np.float64))
-    free_t = _free_mask(len(p0), model.P, lock_scale)
+    free_t = _free_mask(len(p0), model.P, lock_scale, lock)
     W = model.W
     a1, a2 = config.alpha1, config.alpha2
     out_p, out_c = [], []
@@ -900,16 +995,22 @@ def solve_pairs(
     return torch.cat(out_p).numpy(), torch.cat(out_c).numpy()
 
 
-def _free_mask(n: int, P: int, lock_scale):
-    """``[n, P]`` multiplier of Jacobian columns: 0 on the scale of locked problems."""
+def _free_mask(n: int, P: int, lock_scale, lock=None):
+    """``[n, P]`` multiplier of Jacobian columns: 0 on the scale of ``lock_scale [n]`` problems
+    and on every parameter marked in ``lock [n, P]`` (the LM then cannot move them)."""
     import torch
 
     free = torch.ones(n, P, dtype=torch.float64)
     if lock_scale is not None:
-        lock = torch.as_tensor(np.asarray(lock_scale, dtype=bool).reshape(-1))
-        if len(lock) != n:
-            raise ValueError(f"lock_scale has {len(lock)} rows for {n} problems")
-        free[lock, 3] = 0.0
+        ls = torch.as_tensor(np.asarray(lock_scale, dtype=bool).reshape(-1))
+        if len(ls) != n:
+            raise ValueError(f"lock_scale has {len(ls)} rows for {n} problems")
+        free[ls, 3] = 0.0
+    if lock is not None:
+        lk = np.asarray(lock, dtype=bool)
+        if lk.shape != (n, P):
+            raise ValueError(f"lock has shape {lk.shape}, expected {(n, P)}")
+        free[torch.as_tensor(lk)] = 0.0
     return free
 
 
@@ -1079,8 +1180,9 @@ def refine_candidates(
 
 
 def _refine(obj, camera, heatmaps, candidates, config, *, fixed=None, priors=None, beta=1.0, filter=True,
-            lock_scale=None, peaks=None):
-    """:func:`refine_candidates`; ``lock_scale [N]`` keeps those candidates' scales fixed;
+            lock_scale=None, peaks=None, lock_theta=None):
+    """:func:`refine_candidates`; ``lock_scale [N]`` / ``lock_theta [N]`` keep those candidates'
+    scales / azimuths fixed;
     ``peaks`` (per class keypoint) for ``config.cap_explain_px``."""
     import torch
 
@@ -1129,7 +1231,11 @@ def _refine(obj, camera, heatmaps, candidates, config, *, fixed=None, priors=Non
         Jr = sqb * near[..., None, None] * torch.einsum("bfcd,bfcp->bfdp", U, Dd)
         return r.reshape(B, F * 3), Jr.reshape(B, F * 3, model.P)
 
-    free_all = _free_mask(n, model.P, lock_scale)
+    lk = None
+    if lock_theta is not None:
+        lk = np.zeros((n, model.P), bool)
+        lk[:, 2] = np.asarray(lock_theta, dtype=bool).reshape(-1)
+    free_all = _free_mask(n, model.P, lock_scale, lk)
 
     def make_fun(maps, fr=None):
         def fun(params):
@@ -1337,6 +1443,7 @@ def generate_candidates(
         _check_heatmaps(obj, heatmaps)
         if tuple(heatmaps.image_size) != camera.size:
             raise ValueError(f"heatmaps are for an image of {heatmaps.image_size}, the camera's is {camera.size}")
-    props, locked = _propose(obj, camera, peaks, config, heatmaps)
+    props, locked, th_locked = _propose(obj, camera, peaks, config, heatmaps, with_theta=True)
     pk = _class_peaks(obj, peaks, heatmaps, config.max_peaks) if config.cap_explain_px is not None else None
-    return _refine(obj, camera, heatmaps, props, config, lock_scale=locked if locked.any() else None, peaks=pk)
+    return _refine(obj, camera, heatmaps, props, config, lock_scale=locked if locked.any() else None, peaks=pk,
+                   lock_theta=th_locked if th_locked.any() else None)

@@ -334,3 +334,34 @@ def test_vertical_pair_gets_more_azimuth_starts(chair, cam):
     assert pair_problems(chair, cam, pk2, CandidateConfig())["active"].sum() == 8
     with pytest.raises(ValueError, match="cap_rule"):
         CandidateConfig(cap_rule="best")
+
+
+def test_azimuth_hypotheses_recover_a_narrow_chair(chair, cam):
+    # only the two back-top corners of a chair 15% narrower than the template: with the width
+    # free, the fit keeps the mean width and turns the chair to foreshorten it; the rays fix the
+    # azimuth (two points at one height), and the azimuth-locked hypotheses land on it
+    g = (0.3, 3.5, math.radians(20.0))
+    k = chair.template.mean_.copy()
+    k[:, 0] *= 0.85
+    uv = cam.project(object_to_world(k, *g, 1.0))
+    pk = {chair.keypoint_names[0]: uv[0:1], chair.keypoint_names[1]: uv[1:2]}
+    th, _, ok = C._geometric_azimuth(chair, cam, uv[None, :2], np.array([[0, 1]]), np.array([0.6]))
+    assert ok.all() and abs(wrap_angle(th[0] - g[2])) < 1e-9  # exact whatever the height
+    assert not _hit(generate_candidates(chair, cam, pk), g)  # shipped defaults miss it
+    cfg = CandidateConfig(azimuth_offsets_deg=(0.0, -10.0, 10.0))
+    props, locked, th_locked = C._propose(chair, cam, pk, cfg, None, with_theta=True)
+    assert th_locked.any() and not th_locked[: int((~th_locked).sum())].any()  # appended after the others
+    offs = np.degrees(wrap_angle(props.theta[th_locked] - g[2]))
+    assert np.all(np.min(np.abs(offs[:, None] - [0.0, -10.0, 10.0]), 1) < 1e-6)  # exactly at the locks
+    assert locked[th_locked].any() and (~locked[th_locked]).any()  # free minima and depth hypotheses both
+    hm = heatmaps_from_peaks([uv[j : j + 1] if j < 2 else np.zeros((0, 2)) for j in range(8)], chair.channels, cam.size)
+    ref = C._refine(chair, cam, hm, props, cfg, lock_scale=locked, lock_theta=th_locked, filter=False)
+    np.testing.assert_allclose(ref.theta[th_locked], props.theta[th_locked], atol=1e-12)
+    assert _hit(generate_candidates(chair, cam, pk, config=cfg), g)
+    # pairs at different heights (back top and seat corner) or on the floor get none
+    pk2 = {chair.keypoint_names[0]: uv[0:1], chair.keypoint_names[3]: uv[3:4]}
+    assert not C._propose(chair, cam, pk2, cfg, None, with_theta=True)[2].any()
+    pk3 = {chair.keypoint_names[4]: uv[4:5], chair.keypoint_names[5]: uv[5:6]}
+    assert not C._propose(chair, cam, pk3, cfg, None, with_theta=True)[2].any()
+    with pytest.raises(ValueError, match="azimuth_offsets_deg"):
+        CandidateConfig(azimuth_offsets_deg=(float("nan"),))
