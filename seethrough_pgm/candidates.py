@@ -149,9 +149,12 @@ class CandidateConfig:
         tens of degrees. For two points at one height the rays fix the azimuth whatever the
         height (scaling about the camera keeps the segment's direction): every kept minimum
         and depth hypothesis of such a pair is re-solved with its azimuth locked at that
-        geometric azimuth plus each offset (degrees; ``(0,)``: the geometric one only), shape
-        and translation free (the scale stays locked where it was), and the refinement keeps
-        the azimuth locked. Recall-oriented: more candidates and time.
+        geometric azimuth plus each offset (degrees; ``(0,)``: the geometric one only), started
+        with both keypoints on their rays at the hypothesis's height and only the shape free
+        in the pair fit; the refinement frees the translation and keeps the azimuth (and a
+        depth hypothesis's scale) locked. Recall-oriented, more candidates and time: with
+        ``tau_u=7.5`` and ``max_candidates=800`` ground-truth visible keypoints of the
+        synthetic test split reach recall 0.955 (docs/candidates.md).
     azimuth_equal_height_m : float
         Template height difference (metres) below which a raised pair gets azimuth hypotheses.
     cap_rule : {"coverage", "explain"}
