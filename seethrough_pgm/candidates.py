@@ -1352,17 +1352,8 @@ def _explained_away(uv: np.ndarray, peaks: Sequence[np.ndarray], radius: float) 
     """``[n]`` bool: candidates (rows of ``uv [n, K, 2]``, best ``L`` first) whose matched
     peaks (keypoint ``k`` within ``radius`` px of a peak of type ``k``) are a strict subset of
     an earlier candidate's."""
-    n, K = uv.shape[:2]
-    M = np.full((n, K), -1, np.int64)
-    off = 0
-    for k in range(K):
-        pk = np.asarray(peaks[k], dtype=np.float64).reshape(-1, np.shape(peaks[k])[-1] if np.size(peaks[k]) else 2)
-        if len(pk):
-            d = np.linalg.norm(uv[:, k, None, :] - pk[None, :, :2], axis=-1)  # [n, m]
-            d = np.where(np.isfinite(d), d, np.inf)
-            j = np.argmin(d, 1)
-            M[:, k] = np.where(d[np.arange(n), j] < radius, off + j, -1)
-            off += len(pk)
+    n = len(uv)
+    M = _matched_peaks(uv, peaks, radius)
     m = M >= 0
     cnt = m.sum(1)
     # sub[j, i]: every peak j matches, i matches too
