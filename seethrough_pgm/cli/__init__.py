@@ -16,11 +16,45 @@ import pkgutil
 import sys
 from collections.abc import Sequence
 
-__all__ = ["CLIError", "build_parser", "main"]
+__all__ = ["CLIError", "build_parser", "config_arg", "keypoint_detector_arg", "main", "out_folder_arg"]
 
 
 class CLIError(Exception):
     """A problem with the user's input: printed as one line, exit code 2."""
+
+
+def out_folder_arg(path: str, flag: str = "--out"):
+    """``Path(path)``; a CLIError where it exists and is not a folder."""
+    from pathlib import Path
+
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise CLIError(f"{flag}: {path!r} exists and is not a folder")
+    return out
+
+
+def keypoint_detector_arg(path: str | None, flag: str):
+    """The keypoint detector of a weights file (None for None); bad files are CLIErrors."""
+    if not path:
+        return None
+    from seethrough_pgm.keypoints import KeypointDetector
+
+    try:
+        return KeypointDetector.load(path)
+    except (FileNotFoundError, ValueError) as exc:
+        raise CLIError(f"{flag}: {exc}") from None
+
+
+def config_arg(path: str | None, flag: str = "--config"):
+    """The InferenceConfig of a JSON file (None for None); bad files are CLIErrors."""
+    if not path:
+        return None
+    from seethrough_pgm.config import InferenceConfig
+
+    try:
+        return InferenceConfig.load(path)
+    except ValueError as exc:
+        raise CLIError(f"{flag}: {exc}") from None
 
 
 def _command_modules():

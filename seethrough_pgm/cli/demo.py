@@ -14,9 +14,8 @@ from __future__ import annotations
 import argparse
 import shutil
 import time
-from pathlib import Path
 
-from seethrough_pgm.cli import CLIError
+from seethrough_pgm.cli import CLIError, keypoint_detector_arg, out_folder_arg
 
 NAME = "demo"
 HELP = "render a built-in occluded scene, find its chairs, write the pictures and the mockup"
@@ -52,9 +51,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.family not in FAMILIES:
         raise CLIError(f"--family: unknown layout family {args.family!r}; known: {', '.join(FAMILIES)}")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise CLIError(f"--out: {args.out!r} exists and is not a folder")
+    out = out_folder_arg(args.out)
     cfg = InferenceConfig.load_default()
     if args.solver:
         import solvers
@@ -62,14 +59,7 @@ def run(args: argparse.Namespace) -> int:
         if args.solver not in solvers.registered():
             raise CLIError(f"--solver: unknown solver {args.solver!r}; registered: {', '.join(solvers.registered())}")
         cfg = cfg.replace(solver=args.solver)
-    detector = None
-    if args.weights:
-        from seethrough_pgm.keypoints import KeypointDetector
-
-        try:
-            detector = KeypointDetector.load(args.weights)
-        except (FileNotFoundError, ValueError) as exc:
-            raise CLIError(f"--weights: {exc}") from None
+    detector = keypoint_detector_arg(args.weights, "--weights")
     try:
         st = SeeThrough([ObjectClass.load("chair")], detector=detector, config=cfg)
     except FileNotFoundError as exc:

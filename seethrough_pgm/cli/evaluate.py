@@ -17,7 +17,7 @@ import argparse
 import time
 from pathlib import Path
 
-from seethrough_pgm.cli import CLIError
+from seethrough_pgm.cli import CLIError, config_arg, out_folder_arg
 
 NAME = "evaluate"
 HELP = "run methods over a dataset folder (cached, resumable) and write metrics, tables and plots"
@@ -77,17 +77,8 @@ def run(args: argparse.Namespace) -> int:
         load_items(data, 1)
     except FileNotFoundError as exc:
         raise CLIError(f"--data: {exc}") from None
-    config = None
-    if args.config:
-        from seethrough_pgm.config import InferenceConfig
-
-        try:
-            config = InferenceConfig.load(args.config)
-        except ValueError as exc:
-            raise CLIError(f"--config: {exc}") from None
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise CLIError(f"--out: {args.out!r} exists and is not a folder")
+    config = config_arg(args.config)
+    out = out_folder_arg(args.out)
     cache = Path(args.cache) if args.cache else out
     bw = {}
     for item in args.baseline_weights:

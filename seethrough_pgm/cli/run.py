@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from seethrough_pgm.cli import CLIError
+from seethrough_pgm.cli import CLIError, keypoint_detector_arg, out_folder_arg
 
 NAME = "run"
 HELP = "find chairs in images: writes mockup.json, overlay.png, topview.png, mockup.obj"
@@ -198,9 +198,7 @@ def staging_dir(final: Path) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise CLIError(f"--out: {args.out!r} exists and is not a folder")
+    out = out_folder_arg(args.out)
     images = _images(args.images)
     cfg = _config(args)
     fixed_camera = None
@@ -236,14 +234,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.method not in METHODS:
         raise CLIError(f"--method: unknown method {args.method!r}; known: {', '.join(METHODS)}")
-    detector = None
-    if args.weights:
-        from seethrough_pgm.keypoints import KeypointDetector
-
-        try:
-            detector = KeypointDetector.load(args.weights)
-        except (FileNotFoundError, ValueError) as exc:
-            raise CLIError(f"--weights: {exc}") from None
+    detector = keypoint_detector_arg(args.weights, "--weights")
     try:
         if args.method in ("detector", "exemplar"):
             st = make_method(args.method)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 
-from seethrough_pgm.cli import CLIError
+from seethrough_pgm.cli import CLIError, out_folder_arg
 
 NAME = "synth"
 HELP = "write a synthetic dataset: images, annotations, depth, masks and a manifest"
@@ -49,7 +49,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
 
     from seethrough_pgm.synth.scenes import FAMILIES, HELD_OUT_FAMILY
 
@@ -66,9 +65,7 @@ def run(args: argparse.Namespace) -> int:
         if args.split in ("train", "val") and HELD_OUT_FAMILY in fams:
             raise CLIError(f"--layouts: the held-out family {HELD_OUT_FAMILY!r} may appear only in "
                            "--split test")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise CLIError(f"--out: {args.out!r} exists and is not a folder")
+    out = out_folder_arg(args.out)
     if args.layouts_only:
         from seethrough_pgm.synth.dataset import write_layouts
 

@@ -17,7 +17,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from seethrough_pgm.cli import CLIError
+from seethrough_pgm.cli import CLIError, config_arg, keypoint_detector_arg
 
 NAME = "tune"
 HELP = "tune the inference hyper-parameters by TPE on LocAng F1 over val scenes"
@@ -64,23 +64,11 @@ def run(args: argparse.Namespace) -> int:
             raise CLIError(f"--params: unknown parameter {bad[0] if bad else args.params!r}; "
                            f"known: {', '.join(SPACE)}")
         space = {n: SPACE[n] for n in names}
-    base = None
-    if args.config:
-        try:
-            base = InferenceConfig.load(args.config)
-        except ValueError as exc:
-            raise CLIError(f"--config: {exc}") from None
+    base = config_arg(args.config)
     import torch
 
     torch.set_num_threads(1)
-    detector = args.detector
-    if args.keypoints:
-        from seethrough_pgm.keypoints import KeypointDetector
-
-        try:
-            detector = KeypointDetector.load(args.keypoints)
-        except (FileNotFoundError, ValueError) as exc:
-            raise CLIError(f"--keypoints: {exc}") from None
+    detector = keypoint_detector_arg(args.keypoints, "--keypoints") if args.keypoints else args.detector
     try:
         import optuna  # noqa: F401
     except ImportError:
