@@ -231,6 +231,14 @@ def _plt():
     return plt
 
 
+def _save(plt, fig, path: Path, dpi: int = 110) -> Path:
+    """Lay out, write and close a figure (closing keeps long studies from piling up figures)."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def plot_measures(summary: dict, path: Path) -> Path:
     """Every measure per method: precision, recall and F1 bars (AngDiff: degrees)."""
     plt = _plt()
@@ -250,10 +258,7 @@ def plot_measures(summary: dict, path: Path) -> Path:
             ax.set_ylim(0, 1)
         ax.grid(axis="y", lw=0.3)
     axes[0].legend(fontsize=7, loc="lower left")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_occlusion(summary: dict, path: Path) -> Path:
@@ -278,10 +283,7 @@ def plot_occlusion(summary: dict, path: Path) -> Path:
         ax.set_title(t, fontsize=9)
         ax.grid(lw=0.3)
     axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_thresholds(summary: dict, path: Path) -> Path:
@@ -299,10 +301,7 @@ def plot_thresholds(summary: dict, path: Path) -> Path:
         ax.set_ylim(0, 1)
         ax.grid(lw=0.3)
     axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_gallery(data: str | Path, study_out: str | Path, stems: Sequence[str],
@@ -378,10 +377,7 @@ def plot_gallery(data: str | Path, study_out: str | Path, stems: Sequence[str],
             ax.set_yticks([])
             if r == 0:
                 ax.set_title(m, fontsize=8, color=METHOD_COLOURS.get(m, "k"))
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path, 100)
 
 
 def gallery_stems(tables: dict, stems: Sequence[str], n: int = 6, seed: int = 0) -> list[str]:
