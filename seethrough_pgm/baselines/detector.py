@@ -171,9 +171,9 @@ class DetectionData:
         return len(self.images)
 
     def subset(self, idx) -> DetectionData:
-        idx = np.asarray(idx)
-        return DetectionData(self.images[idx], self.boxes[idx], self.alpha[idx], self.bins[idx],
-                             self.image_sizes[idx], self.ratio[idx], tuple(self.names[i] for i in idx))
+        from seethrough_pgm.keypoints.data import take_images
+
+        return take_images(self, idx)
 
 
 def _annotation_boxes(ann: dict, cls: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -497,12 +497,16 @@ def train_detector(data, out: str | Path, config: DetectorTrainConfig,
     """
     from tqdm import tqdm
 
-    from seethrough_pgm.keypoints.train import TrainConfig, _augment, _split_folders, optimizer_step
+    from seethrough_pgm.keypoints.train import (
+        TrainConfig,
+        _augment,
+        _split_folders,
+        optimizer_step,
+        resume_state,
+    )
 
     out = Path(out)
-    ckpt_path = Path(checkpoint) if checkpoint else out.with_name(out.name + ".ckpt")
-    resume = ckpt_path.is_file() and not fresh
-    state = torch.load(ckpt_path, map_location="cpu", weights_only=False) if resume else None
+    ckpt_path, state = resume_state(out, checkpoint, fresh)
     if state is not None:
         model_config = DetectorConfig.from_dict(state["model_config"])
     mcfg = model_config or DetectorConfig()

@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,11 +26,22 @@ __all__ = [
     "BIN_NAMES",
     "load_keypoint_data",
     "annotation_arrays",
+    "take_images",
 ]
 
 FLAG_VISIBLE, FLAG_OCCLUDED, FLAG_OUTSIDE, FLAG_ABSENT = 0, 1, 2, 3
 _FLAGS = {"visible": FLAG_VISIBLE, "occluded": FLAG_OCCLUDED, "outside": FLAG_OUTSIDE}
 BIN_NAMES = ("low", "medium", "heavy")
+
+
+def take_images(data, idx):
+    """The images ``idx`` of a per-image dataclass: every array field indexed on its first axis,
+    ``names`` (a tuple) picked alike."""
+    idx = np.asarray(idx)
+    return replace(data, **{
+        f.name: tuple(data.names[i] for i in idx) if f.name == "names" else getattr(data, f.name)[idx]
+        for f in fields(data)
+    })
 
 
 @dataclass(frozen=True)
@@ -68,16 +79,7 @@ class KeypointData:
         return len(self.images)
 
     def subset(self, idx) -> KeypointData:
-        idx = np.asarray(idx)
-        return KeypointData(
-            self.images[idx],
-            self.points[idx],
-            self.flags[idx],
-            self.bins[idx],
-            self.image_sizes[idx],
-            self.ratio[idx],
-            tuple(self.names[i] for i in idx),
-        )
+        return take_images(self, idx)
 
 
 def annotation_arrays(ann: dict, config: ModelConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

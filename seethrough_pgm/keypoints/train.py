@@ -313,6 +313,16 @@ def _dataset_seeds(folders: Sequence[str | Path]) -> list:
 
 
 # ------------------------------------------------------------------ training
+
+def resume_state(out: Path, checkpoint=None, fresh: bool = False) -> tuple[Path, dict | None]:
+    """The checkpoint path of a training run (default ``OUT.ckpt``) and its state, or None when
+    there is none or ``fresh`` asks to ignore it."""
+    ckpt_path = Path(checkpoint) if checkpoint else Path(out).with_name(Path(out).name + ".ckpt")
+    if not ckpt_path.is_file() or fresh:
+        return ckpt_path, None
+    # our own file: optimiser state and numpy RNG state need the full unpickler
+    return ckpt_path, torch.load(ckpt_path, map_location="cpu", weights_only=False)
+
 def _split_folders(data) -> tuple[list[Path], list[Path] | None]:
     items = [data] if isinstance(data, (str, Path)) else list(data)
     train_dirs: list[Path] = []
@@ -366,9 +376,7 @@ def train(
     from tqdm import tqdm
 
     out = Path(out)
-    ckpt_path = Path(checkpoint) if checkpoint else out.with_name(out.name + ".ckpt")
-    resume = ckpt_path.is_file() and not fresh
-    state = torch.load(ckpt_path, map_location="cpu", weights_only=False) if resume else None
+    ckpt_path, state = resume_state(out, checkpoint, fresh)
     if state is not None:
         model_config = ModelConfig.from_dict(state["model_config"])
     model_config = model_config or ModelConfig()
