@@ -582,7 +582,7 @@ def train_detector(data, out: str | Path, config: DetectorTrainConfig,
         ckpt_path.parent.mkdir(parents=True, exist_ok=True)
         torch.save({"model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
                     "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                    "history": hist, "best": best, "steps": steps, "seen": seen,
+                    "history": _plain(hist), "best": _plain(best), "steps": steps, "seen": seen,
                     "train_seconds": seconds, "next_eval": next_eval,
                     "model_config": mcfg.to_dict(), "train_config": asdict(config)}, tmp)
         tmp.replace(ckpt_path)
@@ -666,13 +666,19 @@ def _dataset_seeds(folders: Sequence[Path]) -> list:
     return kp_seeds(list(folders))
 
 
+def _plain(obj):
+    """``obj`` with numpy scalars turned into Python ones (JSON round trip), so the files load
+    with ``torch.load(weights_only=True)``."""
+    return json.loads(json.dumps(obj, default=lambda v: v.item() if hasattr(v, "item") else str(v)))
+
+
 def save_weights(path: str | Path, model: CenterNet, config: DetectorConfig, meta: dict) -> None:
     """Float16 state dict + config + meta (``.pt``) and the meta as ``.json`` beside it."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     sd = {k: (v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items()}
     tmp = p.with_name(p.name + ".tmp")
-    torch.save({"config": config.to_dict(), "ema": sd, "meta": meta}, tmp)
+    torch.save({"config": config.to_dict(), "ema": sd, "meta": _plain(meta)}, tmp)
     tmp.replace(p)
     p.with_suffix(".json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
 
