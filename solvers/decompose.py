@@ -11,12 +11,11 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from factors import CompiledGraph, FactorGraph
 
 from .base import Outcome, Run, Solver, Status, UnsupportedGraph, get, register
+from .qpbo_kernel import component_members, components
 
 __all__ = ["Decompose", "graph_components", "subgraph", "combine_status"]
 
@@ -44,10 +43,7 @@ def _links(graph: CompiledGraph) -> np.ndarray:
 
 def graph_components(graph: CompiledGraph) -> tuple[int, np.ndarray]:
     """``(count, component label per variable)`` of the graph's factor connectivity."""
-    n = graph.n_variables
-    links = _links(graph)
-    m = sp.csr_array((np.ones(len(links), np.int8), (links[:, 0], links[:, 1])), shape=(n, n))
-    return connected_components(m, directed=False)
+    return components(graph.n_variables, _links(graph))
 
 
 def subgraph(graph: CompiledGraph, nodes: np.ndarray) -> FactorGraph:
@@ -152,8 +148,7 @@ class Decompose(Solver):
         cls = get(self.solver)
         checker = cls(**dict(self.solver_params or {}))
         k, lab = graph_components(graph)
-        order = np.argsort(lab, kind="stable")
-        bounds_ = np.concatenate([[0], np.cumsum(np.bincount(lab, minlength=k))])
+        order, bounds_ = component_members(k, lab)
         subs = []
         for c in range(k):
             nodes = order[bounds_[c] : bounds_[c + 1]]

@@ -30,7 +30,7 @@ from .elimination import TooWide, eliminate, elimination_order, graph_tables
 from .local_search import icm_arrays, tabu_arrays
 from .pairwise import pairwise_problem, penalised
 from .qpbo import complete, probe, reduce_by_roof_duality
-from .qpbo_kernel import components
+from .qpbo_kernel import component_members, components
 
 __all__ = ["Hybrid", "solve_binary_component"]
 
@@ -192,8 +192,7 @@ class Hybrid(Solver):
             return Outcome(x, status=Status.UNKNOWN, info=info)
         links = np.concatenate([e, hv[hv[:, 0] != hv[:, 1]]]) if len(hv) else e
         k, lab = components(len(idx), links)
-        order = np.argsort(lab, kind="stable")
-        starts = np.concatenate([[0], np.cumsum(np.bincount(lab, minlength=k))])
+        order, starts = component_members(k, lab)
         pos = np.empty(len(idx), dtype=np.int64)
         pos[order] = np.arange(len(idx)) - np.repeat(starts[:-1], np.diff(starts))
         elab = lab[e[:, 0]] if len(e) else np.zeros(0, np.int64)
@@ -288,8 +287,7 @@ class Hybrid(Solver):
 
     def _general(self, graph: CompiledGraph, init, run: Run) -> Outcome:
         k, lab = graph_components(graph)
-        order = np.argsort(lab, kind="stable")
-        starts = np.concatenate([[0], np.cumsum(np.bincount(lab, minlength=k))])
+        order, starts = component_members(k, lab)
         x = np.zeros(graph.n_variables, dtype=np.int64)
         bound = float(graph.constant)
         statuses, methods = [], {}

@@ -28,6 +28,7 @@ from .local_search import icm_arrays, tabu_arrays
 from .pairwise import PairwiseProblem, pairwise_problem
 from .qpbo_kernel import (
     choose_scale,
+    component_members,
     components,
     condition,
     condition_hard,
@@ -109,8 +110,9 @@ def probe(
             break
         conn = np.concatenate([e, hv[hv[:, 0] != hv[:, 1]]]) if len(hv) else e
         k, lab = components(len(idx), conn)
+        order, starts = component_members(k, lab)
         for c in range(k):
-            nodes = np.flatnonzero(lab == c)
+            nodes = order[starts[c] : starts[c + 1]]
             if len(nodes) < 2:
                 continue
             sel = np.zeros(len(idx), dtype=bool)
@@ -167,14 +169,18 @@ def probe(
                     fixed_c |= newly
                     vals_c[newly] = newval[newly]
             if fixed_c.any():
-                orig = idx[cidx[fixed_c]]
-                red.fixed[orig] = True
-                red.values[orig] = vals_c[fixed_c]
-                gained += int(fixed_c.sum())
+                gained += _fix(red, idx[cidx[fixed_c]], vals_c[fixed_c])
         total += gained
         if gained == 0:
             break
     return total
+
+
+def _fix(red: Reduction, orig: np.ndarray, vals: np.ndarray) -> int:
+    """Record persistencies found on residual variables ``orig``; returns how many."""
+    red.fixed[orig] = True
+    red.values[orig] = vals
+    return len(orig)
 
 
 def _probe_batch(red: Reduction, *, rounds: int, time_limit: float | None, batch_edges: int) -> int:
@@ -189,8 +195,7 @@ def _probe_batch(red: Reduction, *, rounds: int, time_limit: float | None, batch
             break
         conn = np.concatenate([e, hv[hv[:, 0] != hv[:, 1]]]) if len(hv) else e
         k, lab = components(len(idx), conn)
-        order = np.argsort(lab, kind="stable")
-        starts = np.concatenate([[0], np.cumsum(np.bincount(lab, minlength=k))])
+        order, starts = component_members(k, lab)
         pos = np.empty(len(idx), dtype=np.int64)
         pos[order] = np.arange(len(idx)) - np.repeat(starts[:-1], np.diff(starts))
         elab = lab[e[:, 0]] if len(e) else np.zeros(0, np.int64)
@@ -244,10 +249,7 @@ def _probe_batch(red: Reduction, *, rounds: int, time_limit: float | None, batch
                     fixed_c |= newly
                     vals_c[newly] = val[newly]
             if fixed_c.any():
-                orig = idx[nodes[fixed_c]]
-                red.fixed[orig] = True
-                red.values[orig] = vals_c[fixed_c]
-                gained += int(fixed_c.sum())
+                gained += _fix(red, idx[nodes[fixed_c]], vals_c[fixed_c])
         total += gained
         if gained == 0:
             break

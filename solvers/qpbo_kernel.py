@@ -368,3 +368,11 @@ def components(n: int, edges: np.ndarray) -> tuple[int, np.ndarray]:
         return n, np.arange(n)
     g = sp.csr_array((np.ones(len(edges), dtype=np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n))
     return connected_components(g, directed=False)
+
+
+def component_members(k: int, lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(order, starts)``: the nodes of component ``c`` are ``order[starts[c]:starts[c + 1]]``
+    (ascending within each component)."""
+    order = np.argsort(lab, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(np.bincount(lab, minlength=k))])
+    return order, starts
