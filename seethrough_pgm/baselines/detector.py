@@ -502,6 +502,7 @@ def train_detector(data, out: str | Path, config: DetectorTrainConfig,
         _augment,
         _split_folders,
         optimizer_step,
+        restore_state,
         resume_state,
     )
 
@@ -534,11 +535,7 @@ def train_detector(data, out: str | Path, config: DetectorTrainConfig,
     seconds = 0.0
     next_eval = config.eval_every
     if state is not None:
-        model.load_state_dict(state["model"])
-        ema.load_state_dict(state["ema"])
-        opt.load_state_dict(state["opt"])
-        rng.bit_generator.state = state["rng"]
-        torch.set_rng_state(state["torch_rng"])
+        restore_state(state, model, ema, opt, rng)
         hist, best = state["history"], state["best"]
         steps, seen, seconds = state["steps"], state["seen"], state["train_seconds"]
         next_eval = state.get("next_eval", seen + config.eval_every)

@@ -314,6 +314,15 @@ def _dataset_seeds(folders: Sequence[str | Path]) -> list:
 
 # ------------------------------------------------------------------ training
 
+def restore_state(state: dict, model, ema, opt, rng: np.random.Generator) -> None:
+    """Put a checkpoint's model, EMA, optimiser and both RNG states back (in place)."""
+    model.load_state_dict(state["model"])
+    ema.load_state_dict(state["ema"])
+    opt.load_state_dict(state["opt"])
+    rng.bit_generator.state = state["rng"]
+    torch.set_rng_state(state["torch_rng"])
+
+
 def resume_state(out: Path, checkpoint=None, fresh: bool = False) -> tuple[Path, dict | None]:
     """The checkpoint path of a training run (default ``OUT.ckpt``) and its state, or None when
     there is none or ``fresh`` asks to ignore it."""
@@ -407,11 +416,7 @@ def train(
     seen = 0
     train_seconds = 0.0
     if state is not None:
-        model.load_state_dict(state["model"])
-        ema.load_state_dict(state["ema"])
-        opt.load_state_dict(state["opt"])
-        rng.bit_generator.state = state["rng"]
-        torch.set_rng_state(state["torch_rng"])
+        restore_state(state, model, ema, opt, rng)
         hist = state["history"]
         best = state["best"]
         if best.get("rule") != SCORE_RULE:  # scored another way: re-earn "best" under this rule
