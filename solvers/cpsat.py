@@ -246,6 +246,10 @@ class CPSAT(Solver):
         Stop when (energy - bound) / |energy| falls below this (0: prove optimality).
     log : bool
         Print CP-SAT's search log.
+    repair_time_limit : float
+        Where CP-SAT ends without any solution (time limit), the start (``init``, else the
+        unary argmin) is returned made feasible by :func:`solvers.feasibility.repair` within
+        this many seconds.
 
     Notes
     -----
@@ -269,8 +273,10 @@ class CPSAT(Solver):
         use_hint: bool = True,
         relative_gap: float = 0.0,
         log: bool = False,
+        repair_time_limit: float = 5.0,
     ) -> None:
         self.time_limit = time_limit
+        self.repair_time_limit = repair_time_limit
         self.num_workers = num_workers
         self.linearization_level = linearization_level
         self.seed = seed
@@ -333,7 +339,16 @@ class CPSAT(Solver):
             else:
                 status = Status.TIME_LIMIT
             return Outcome(labels, status, bound=bound, info=info)
+        # no solution in time: the start (or unary argmin) made feasible, so the labels returned
+        # never break a hard constraint the caller did not see broken
         fallback = init if init is not None else graph.unary_argmin()
+        if not graph.is_feasible(fallback):
+            from .feasibility import RepairStatus, repair
+
+            fixed, rs = repair(graph, fallback, time_limit=self.repair_time_limit, seed=self.seed)
+            info["repaired"] = rs.value
+            if rs == RepairStatus.FEASIBLE:
+                fallback = fixed
         return Outcome(
             fallback, Status.TIME_LIMIT if left is not None else Status.UNKNOWN, info=info
         )

@@ -131,6 +131,31 @@ def test_cpsat_hint_time_limit_and_params():
     assert h.energy == pytest.approx(r.energy)
 
 
+def test_cpsat_without_a_solution_returns_a_feasible_start(monkeypatch):
+    from ortools.sat.python import cp_model
+
+    # unaries favour both chairs of an exclusion: the unary argmin breaks it
+    g = FactorGraph()
+    g.add_variables(3)
+    g.add_unary(0, [0.0, -1.0])
+    g.add_unary(1, [0.0, -2.0])
+    g.add_unary(2, [0.0, -0.5])
+    g.add_exclusions([[0, 1]])
+    assert not g.compile().is_feasible(g.compile().unary_argmin())
+    # CP-SAT ending with no solution at all (a time limit hit before the first one)
+    orig, calls = cp_model.CpSolver.solve, []
+
+    def first_finds_nothing(self, model, cb=None):
+        st = orig(self, model, cb)
+        calls.append(st)
+        return cp_model.UNKNOWN if len(calls) == 1 else st  # the repair's own solve runs as is
+
+    monkeypatch.setattr(cp_model.CpSolver, "solve", first_finds_nothing)
+    r = solvers.solve(g, "cpsat", time_limit=1.0)
+    assert r.status == Status.TIME_LIMIT and np.isfinite(r.energy) and r.info["repaired"] == "FEASIBLE"
+    assert r.labels[2] == 1 and r.labels[:2].sum() == 1  # one label changed
+
+
 def test_cpsat_agrees_with_pgmpy_exact_map():
     from pgmpy.inference import VariableElimination
 
