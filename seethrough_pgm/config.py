@@ -98,6 +98,10 @@ class InferenceConfig:
         Keyword hyper-parameters for the solver (e.g. ``{"time_limit": 5.0}``).
     seed : int
         Seed for everything random downstream (solver seed, refit starts).
+    candidates : dict
+        Overrides of :class:`seethrough_pgm.candidates.CandidateConfig` fields for the
+        candidate stage (e.g. ``{"max_candidates": 800}``); ``{}``: its defaults. ``tau_u``
+        above, where set, wins over a ``tau_u`` here.
     """
 
     tau_m: float | None = None
@@ -122,6 +126,7 @@ class InferenceConfig:
     solver: str = "cpsat"
     solver_params: dict = field(default_factory=lambda: {"time_limit": 10.0})
     seed: int = 0
+    candidates: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -137,6 +142,9 @@ class InferenceConfig:
             if f.name == "solver_params":
                 if not isinstance(v, dict):
                     raise ValueError(f"config field 'solver_params' must be a dict, got {v!r}")
+                continue
+            if f.name == "candidates":
+                self.candidate_config()  # validates names and values
                 continue
             if v is None and f.name in ("tau_m", "nms_radius", "tau_u", "sigma"):
                 continue
@@ -162,6 +170,25 @@ class InferenceConfig:
         if self.sigma is not None and self.sigma <= 0:
             raise ValueError(f"config field 'sigma' must be > 0, got {self.sigma!r}")
 
+    def candidate_config(self, base: Any = None):
+        """The candidate stage's ``CandidateConfig``: ``base`` (default: its defaults) with
+        :attr:`candidates` and :attr:`tau_u` applied; unknown fields raise ``ValueError``."""
+        from seethrough_pgm.candidates import CandidateConfig
+
+        if not isinstance(self.candidates, dict):
+            raise ValueError(f"config field 'candidates' must be a dict, got {self.candidates!r}")
+        names = {f.name for f in dataclasses.fields(CandidateConfig)}
+        bad = sorted(set(self.candidates) - names)
+        if bad:
+            raise ValueError(f"config field 'candidates': unknown CandidateConfig field {bad[0]!r}")
+        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in self.candidates.items()}
+        if self.tau_u is not None:
+            kw["tau_u"] = self.tau_u
+        try:
+            return dataclasses.replace(base if base is not None else CandidateConfig(), **kw)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"config field 'candidates': {exc}") from None
+
     def replace(self, **changes: Any) -> InferenceConfig:
         """A copy with ``changes`` applied (validated)."""
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
@@ -174,6 +201,7 @@ class InferenceConfig:
         d = {"schema": CONFIG_SCHEMA, "version": CONFIG_VERSION}
         d.update({f.name: getattr(self, f.name) for f in dataclasses.fields(self)})
         d["solver_params"] = dict(self.solver_params)
+        d["candidates"] = {k: list(v) if isinstance(v, tuple) else v for k, v in self.candidates.items()}
         return d
 
     @classmethod

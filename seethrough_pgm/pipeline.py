@@ -85,6 +85,8 @@ class SeeThrough:
         MAP solver name; overrides ``config.solver``.
     config : InferenceConfig, optional
     candidate_config : candidates.CandidateConfig, optional
+        Base of the candidate stage's config (default its defaults); ``config.candidates``
+        and ``config.tau_u`` are applied on top.
     """
 
     def __init__(
@@ -137,10 +139,7 @@ class SeeThrough:
                 if a == b or (b, a) in raw else _OneWay(p)
         from seethrough_pgm.candidates import CandidateConfig
 
-        cc = candidate_config or CandidateConfig()
-        if config.tau_u is not None:
-            cc = _replace(cc, tau_u=config.tau_u)
-        self.candidate_config = cc
+        self.candidate_config = config.candidate_config(candidate_config or CandidateConfig())
 
     # ------------------------------------------------------------------ stages
     def _channels(self, hm, obj):
@@ -323,12 +322,6 @@ def _pose(x, z, th, s):
     from seethrough_pgm.schema import Pose
 
     return Pose(float(x), float(z), float(th), float(s))
-
-
-def _replace(cfg, **kw):
-    import dataclasses
-
-    return dataclasses.replace(cfg, **kw)
 
 
 def stack_heatmaps(items: Sequence[Any]):

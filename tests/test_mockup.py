@@ -87,11 +87,27 @@ def test_config_defaults_and_file(tmp_path):
     "bad, match",
     [({"betta": 1.0}, "betta"), ({"eps_unary": 0.7}, "eps_unary"), ({"iterations": 0}, "iterations"),
      ({"pairwise": "yes"}, "pairwise"), ({"delta_r": float("nan")}, "delta_r"),
-     ({"version": 9}, "version")],
+     ({"version": 9}, "version"), ({"candidates": {"max_candidate": 5}}, "max_candidate"),
+     ({"candidates": {"max_candidates": 0}}, "max_candidates"), ({"candidates": [1]}, "candidates")],
 )
 def test_config_rejects(bad, match):
     with pytest.raises(ValueError, match=match):
         InferenceConfig.from_dict(bad)
+
+
+def test_config_candidate_overrides(tmp_path):
+    from seethrough_pgm.candidates import CandidateConfig
+
+    c = InferenceConfig(tau_u=7.0, candidates={"max_candidates": 40, "azimuth_offsets_deg": [0.0]})
+    cc = c.candidate_config()
+    assert cc.max_candidates == 40 and cc.azimuth_offsets_deg == (0.0,) and cc.tau_u == 7.0
+    # applied on top of a given base; untouched fields keep the base's values
+    base = CandidateConfig(n_starts=4)
+    assert c.candidate_config(base).n_starts == 4 and c.candidate_config(base).max_candidates == 40
+    assert InferenceConfig().candidate_config() == CandidateConfig()
+    p = tmp_path / "cfg.json"
+    c.save(p)
+    assert InferenceConfig.load(p).candidate_config() == cc
 
 
 def test_config_file_errors(tmp_path):

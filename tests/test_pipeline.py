@@ -104,3 +104,10 @@ def test_predict_rejects_bad_input(chair):
     empty = sim.from_points(np.full((0, 8, 2), np.nan), np.zeros((0, 8), int), np.zeros(0), (320, 240))
     assert len(SeeThrough([chair], detector=SimulatedDetector(false_positives=0.0),
                           candidate_config=FAST).predict_heatmaps(empty, CAM)) == 0
+
+
+def test_config_candidates_reach_the_candidate_stage(chair):
+    cfg = InferenceConfig.load_default().replace(tau_u=7.0, candidates={"max_candidates": 3, "n_starts": 6})
+    st = SeeThrough([chair], detector=SimulatedDetector(seed=0), config=cfg, candidate_config=FAST)
+    cc = st.candidate_config
+    assert (cc.max_candidates, cc.n_starts, cc.tau_u, cc.refine_iters) == (3, 6, 7.0, FAST.refine_iters)
