@@ -97,6 +97,8 @@ def main(argv=None) -> int:
                     help="CandidateConfig.cap_explain_px: a number or 'none' (default: the config's)")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=JSON",
                     help="another CandidateConfig field, e.g. --set cap_rule='\"explain\"' --set depth_step_m=null")
+    ap.add_argument("--high-recall", action="store_true",
+                    help="start from CandidateConfig.high_recall() instead of the defaults")
     ap.add_argument("--template-variance", type=float, default=None,
                     help="refit the chair template on 400 procedural chairs (seed 0) keeping this variance "
                          "(default: the shipped template)")
@@ -129,7 +131,7 @@ def main(argv=None) -> int:
         key, _, val = item.partition("=")
         v = json.loads(val)
         kw[key.strip()] = tuple(v) if isinstance(v, list) else v
-    cfg = CandidateConfig(**kw)
+    cfg = CandidateConfig.high_recall(**kw) if args.high_recall else CandidateConfig(**kw)
     caps = [cfg.max_candidates]
     if args.caps:
         from dataclasses import replace
@@ -205,6 +207,7 @@ def main(argv=None) -> int:
         "depth_scales": list(cfg.depth_scales),
         "cap_explain_px": cfg.cap_explain_px,
         "template_components": int(obj.n_shape),
+        "preset": "high_recall" if args.high_recall else None,
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
         "seconds_per_image_mean": round(float(np.mean(times)), 3),
     }

@@ -236,6 +236,22 @@ class CandidateConfig:
         """The ``tau_u`` in force for a class of ``n_keypoints``."""
         return float(self.tau_u) if self.tau_u is not None else n_keypoints - 1.5
 
+    @classmethod
+    def high_recall(cls, **changes: Any) -> CandidateConfig:
+        """The recall-oriented setting: azimuth hypotheses (``azimuth_offsets_deg=(0,)``),
+        ``tau_u=7.5``, ``keep_unrefined=True`` and a cap of 600 per image (``changes``
+        override any field).
+
+        With noise-free ground-truth visible keypoints of the synthetic test split it reaches
+        candidate recall 0.958 (0.15 m, 15 degrees; 268 candidates per image on average) where
+        the defaults reach 0.879 (90 per image), at 1.3x their time. The pipeline keeps the
+        defaults: with the shipped keypoint network's maps these extra candidates cost
+        precision (docs/candidates.md).
+        """
+        kw = {"azimuth_offsets_deg": (0.0,), "tau_u": 7.5, "keep_unrefined": True, "max_candidates": 600}
+        kw.update(changes)
+        return cls(**kw)
+
 
 def _ro(a: Any, dtype=None) -> np.ndarray:
     a = np.array(a, dtype=dtype)
@@ -266,6 +282,10 @@ class Candidates:
     source : ndarray [N, 2, 2] of int
         The seed pair: ``source[n, a] = (keypoint index in the class, peak index in that
         keypoint's peak list)``; ``-1`` where a candidate has no seed pair.
+    locked : ndarray [N, 2] of bool
+        Hypotheses held fixed by every refinement (:func:`refine_candidates`, the pipeline's
+        refits): column 0 the scale (depth hypotheses, ``CandidateConfig.depth_scales``),
+        column 1 the azimuth (``CandidateConfig.azimuth_offsets_deg``). Default: none.
     """
 
     cls: np.ndarray
@@ -279,16 +299,21 @@ class Candidates:
     L: np.ndarray
     L_init: np.ndarray
     source: np.ndarray
+    locked: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.x)
+        if self.locked is None:
+            object.__setattr__(self, "locked", np.zeros((n, 2), bool))
         for f in fields(self):
             v = getattr(self, f.name)
-            dtype = np.int64 if f.name == "source" else (str if f.name == "cls" else np.float64)
+            dtype = {"source": np.int64, "cls": str, "locked": bool}.get(f.name, np.float64)
             a = _ro(v, dtype)
             if a.shape[:1] != (n,):
                 raise ValueError(f"Candidates.{f.name} has {a.shape[:1]} rows, expected {n}")
             object.__setattr__(self, f.name, a)
+        if self.locked.shape != (n, 2):
+            raise ValueError(f"Candidates.locked must have shape ({n}, 2), got {self.locked.shape}")
 
     def __len__(self) -> int:
         return len(self.x)
@@ -747,20 +772,15 @@ def propose_pairs(
     """Stage 1: fit ``L_init`` to every pair of peaks of different types, from several azimuths.
 
     Returns the distinct minima (``L`` is NaN); ``source`` records each seed pair. With
-    ``config.depth_scales``, the depth hypotheses of raised pairs follow (scale locked).
+    ``config.depth_scales``, the depth hypotheses of raised pairs follow (scale locked), and
+    with ``config.azimuth_offsets_deg`` the azimuth hypotheses (azimuth locked); ``locked``
+    marks both, and :func:`refine_candidates` keeps them fixed.
     """
-    return _propose(obj, camera, peaks, config, heatmaps)[0]
-
-
-def _propose(obj, camera, peaks, config, heatmaps, with_theta: bool = False):
-    """:func:`propose_pairs` and a ``[N]`` bool mask of the scale-locked depth hypotheses (and,
-    ``with_theta``, a ``[N]`` mask of the azimuth-locked hypotheses)."""
     import torch
 
     prob = pair_problems(obj, camera, peaks, config, heatmaps)
     if prob is None:
-        empty = Candidates.empty(obj.name, obj.n_keypoints, obj.n_shape)
-        return (empty, np.zeros(0, bool), np.zeros(0, bool)) if with_theta else (empty, np.zeros(0, bool))
+        return Candidates.empty(obj.name, obj.n_keypoints, obj.n_shape)
     pairs, fidx, flat, q, idx, params0 = (prob[k] for k in ("pairs", "flat_index", "peaks", "q", "kp", "starts"))
     Np, S = params0.shape[:2]
     model = _Model(obj.template, camera, torch.float64)
@@ -833,8 +853,8 @@ def _propose(obj, camera, peaks, config, heatmaps, with_theta: bool = False):
             obj, camera, config, model, q, idx, sel, c_sel, pi, locked)
     src = pairs[pi].copy()
     src[..., 1] = flat[fidx[pi], 3].astype(np.int64)  # index in the caller's peak list
-    out = _make(obj, model, sel, L=np.full(len(sel), np.nan), L_init=c_sel, source=src)
-    return (out, locked, theta_locked) if with_theta else (out, locked)
+    return _make(obj, model, sel, L=np.full(len(sel), np.nan), L_init=c_sel, source=src,
+                 locked=np.stack([locked, theta_locked], 1))
 
 
 def _geometric_azimuth(obj: ObjectClass, camera: Camera, q: np.ndarray, kp: np.ndarray, height: np.ndarray):
@@ -1005,7 +1025,7 @@ def _free_mask(n: int, P: int, lock_scale, lock=None):
 
     free = torch.ones(n, P, dtype=torch.float64)
     if lock_scale is not None:
-        ls = torch.as_tensor(np.asarray(lock_scale, dtype=bool).reshape(-1))
+        ls = torch.as_tensor(np.array(lock_scale, dtype=bool).reshape(-1))
         if len(ls) != n:
             raise ValueError(f"lock_scale has {len(ls)} rows for {n} problems")
         free[ls, 3] = 0.0
@@ -1072,7 +1092,7 @@ def _wrap_period(a, period: float):
     return (np.asarray(a) + period / 2) % period - period / 2
 
 
-def _make(obj, model, params: np.ndarray, L, L_init, source) -> Candidates:
+def _make(obj, model, params: np.ndarray, L, L_init, source, locked=None) -> Candidates:
     import torch
 
     n = len(params)
@@ -1084,7 +1104,7 @@ def _make(obj, model, params: np.ndarray, L, L_init, source) -> Candidates:
     return Candidates(
         cls=np.full(n, obj.name), x=params[:, 0], z=params[:, 1], theta=_wrap(params[:, 2]),
         scale=params[:, 3], p=params[:, 4:], keypoints_2d=uv, keypoints_3d=Xw.numpy(),
-        L=L, L_init=L_init, source=source,
+        L=L, L_init=L_init, source=source, locked=locked,
     )
 
 
@@ -1234,11 +1254,17 @@ def _refine(obj, camera, heatmaps, candidates, config, *, fixed=None, priors=Non
         Jr = sqb * near[..., None, None] * torch.einsum("bfcd,bfcp->bfdp", U, Dd)
         return r.reshape(B, F * 3), Jr.reshape(B, F * 3, model.P)
 
+    if lock_scale is None and candidates.locked[:, 0].any():
+        lock_scale = candidates.locked[:, 0]
+    if lock_theta is None and candidates.locked[:, 1].any():
+        lock_theta = candidates.locked[:, 1]
     lk = None
     if lock_theta is not None:
         lk = np.zeros((n, model.P), bool)
         lk[:, 2] = np.asarray(lock_theta, dtype=bool).reshape(-1)
     free_all = _free_mask(n, model.P, lock_scale, lk)
+    locks = np.stack([np.zeros(n, bool) if lock_scale is None else np.asarray(lock_scale, bool).reshape(-1),
+                      np.zeros(n, bool) if lock_theta is None else np.asarray(lock_theta, bool).reshape(-1)], 1)
 
     def make_fun(maps, fr=None):
         def fun(params):
@@ -1299,7 +1325,8 @@ def _refine(obj, camera, heatmaps, candidates, config, *, fixed=None, priors=Non
         L = np.concatenate([L, L0])
         L_init = np.concatenate([L_init, L_init])
         source = np.concatenate([source, source])
-    res = _make(obj, model, P_, L=L, L_init=L_init, source=source)
+        locks = np.concatenate([locks, locks])
+    res = _make(obj, model, P_, L=L, L_init=L_init, source=source, locked=locks)
     if not filter:
         return res
     ok = np.isfinite(L) & (L < config.tau(K))
@@ -1437,7 +1464,6 @@ def generate_candidates(
         _check_heatmaps(obj, heatmaps)
         if tuple(heatmaps.image_size) != camera.size:
             raise ValueError(f"heatmaps are for an image of {heatmaps.image_size}, the camera's is {camera.size}")
-    props, locked, th_locked = _propose(obj, camera, peaks, config, heatmaps, with_theta=True)
+    props = propose_pairs(obj, camera, peaks, config, heatmaps)
     pk = _class_peaks(obj, peaks, heatmaps, config.max_peaks) if config.cap_explain_px is not None else None
-    return _refine(obj, camera, heatmaps, props, config, lock_scale=locked if locked.any() else None, peaks=pk,
-                   lock_theta=th_locked if th_locked.any() else None)
+    return _refine(obj, camera, heatmaps, props, config, peaks=pk)

@@ -243,17 +243,26 @@ def test_depth_hypotheses_recover_a_taller_chair(chair, cam):
     plain = generate_candidates(chair, cam, pk, config=CandidateConfig(depth_scales=()))
     assert not _hit(plain, g)
     cfg = CandidateConfig(depth_scales=(0.9, 1.1))
-    props, locked = C._propose(chair, cam, pk, cfg, None)
+    props = propose_pairs(chair, cam, pk, cfg)
+    locked = props.locked[:, 0]
     assert locked.sum() >= 1 and np.all(props.source[:, :, 0] == [0, 1])
-    # locked scales stay at their hypotheses through the refinement
+    # locked scales stay at their hypotheses through the refinement, and stay marked (a later
+    # refit, e.g. the pipeline's, keeps them too); a copy without the marks lets them move
     hm = heatmaps_from_peaks([uv[k : k + 1] if k < 2 else np.zeros((0, 2)) for k in range(8)],
                              chair.channels, cam.size)
-    ref = C._refine(chair, cam, hm, props, cfg, lock_scale=locked, filter=False)
+    ref = refine_candidates(chair, cam, hm, props, cfg, filter=False)
     np.testing.assert_allclose(ref.scale[locked], props.scale[locked], atol=1e-12)
+    assert np.array_equal(ref.locked, props.locked)
+    again = refine_candidates(chair, cam, hm, ref, cfg, filter=False)
+    np.testing.assert_allclose(again.scale[locked], props.scale[locked], atol=1e-12)
+    free = Candidates(**{**{f: getattr(props, f) for f in props.__dataclass_fields__}, "locked": None})
+    assert not free.locked.any()
+    moved = refine_candidates(chair, cam, hm, free, cfg, filter=False)
+    assert np.abs(moved.scale[locked] - props.scale[locked]).max() > 1e-6
     assert _hit(generate_candidates(chair, cam, pk, config=cfg), g)
     # a floor-contact pair gets no hypotheses
     pk2 = {chair.keypoint_names[0]: uv[0:1], chair.keypoint_names[6]: uv[6:7]}
-    assert not C._propose(chair, cam, pk2, cfg, None)[1].any()
+    assert not propose_pairs(chair, cam, pk2, cfg).locked.any()
     with pytest.raises(ValueError, match="depth_scales"):
         CandidateConfig(depth_scales=(0.0,))
 
@@ -326,8 +335,8 @@ def test_vertical_pair_gets_more_azimuth_starts(chair, cam):
     pk = {chair.keypoint_names[2]: uv[2:3], chair.keypoint_names[4]: uv[4:5]}
     prob = pair_problems(chair, cam, pk, CandidateConfig())
     assert prob["starts"].shape[1] == 24 and prob["active"].all()
-    few = C._propose(chair, cam, pk, CandidateConfig(vertical_pair_m=None), None)[0]
-    many = C._propose(chair, cam, pk, CandidateConfig(), None)[0]
+    few = propose_pairs(chair, cam, pk, CandidateConfig(vertical_pair_m=None))
+    many = propose_pairs(chair, cam, pk, CandidateConfig())
     assert _hit(many, g) and len(many) > len(few)  # more distinct azimuth minima kept
     # a non-vertical pair keeps n_starts active starts
     pk2 = {chair.keypoint_names[2]: uv[2:3], chair.keypoint_names[3]: uv[3:4]}
@@ -349,19 +358,30 @@ def test_azimuth_hypotheses_recover_a_narrow_chair(chair, cam):
     assert ok.all() and abs(wrap_angle(th[0] - g[2])) < 1e-9  # exact whatever the height
     assert not _hit(generate_candidates(chair, cam, pk), g)  # shipped defaults miss it
     cfg = CandidateConfig(azimuth_offsets_deg=(0.0, -10.0, 10.0))
-    props, locked, th_locked = C._propose(chair, cam, pk, cfg, None, with_theta=True)
+    props = propose_pairs(chair, cam, pk, cfg)
+    locked, th_locked = props.locked[:, 0], props.locked[:, 1]
     assert th_locked.any() and not th_locked[: int((~th_locked).sum())].any()  # appended after the others
     offs = np.degrees(wrap_angle(props.theta[th_locked] - g[2]))
     assert np.all(np.min(np.abs(offs[:, None] - [0.0, -10.0, 10.0]), 1) < 1e-6)  # exactly at the locks
     assert locked[th_locked].any() and (~locked[th_locked]).any()  # free minima and depth hypotheses both
     hm = heatmaps_from_peaks([uv[j : j + 1] if j < 2 else np.zeros((0, 2)) for j in range(8)], chair.channels, cam.size)
-    ref = C._refine(chair, cam, hm, props, cfg, lock_scale=locked, lock_theta=th_locked, filter=False)
+    ref = refine_candidates(chair, cam, hm, props, cfg, filter=False)
     np.testing.assert_allclose(ref.theta[th_locked], props.theta[th_locked], atol=1e-12)
     assert _hit(generate_candidates(chair, cam, pk, config=cfg), g)
     # pairs at different heights (back top and seat corner) or on the floor get none
     pk2 = {chair.keypoint_names[0]: uv[0:1], chair.keypoint_names[3]: uv[3:4]}
-    assert not C._propose(chair, cam, pk2, cfg, None, with_theta=True)[2].any()
+    assert not propose_pairs(chair, cam, pk2, cfg).locked[:, 1].any()
     pk3 = {chair.keypoint_names[4]: uv[4:5], chair.keypoint_names[5]: uv[5:6]}
-    assert not C._propose(chair, cam, pk3, cfg, None, with_theta=True)[2].any()
+    assert not propose_pairs(chair, cam, pk3, cfg).locked[:, 1].any()
     with pytest.raises(ValueError, match="azimuth_offsets_deg"):
         CandidateConfig(azimuth_offsets_deg=(float("nan"),))
+
+
+def test_high_recall_preset():
+    hr = CandidateConfig.high_recall()
+    d = CandidateConfig()
+    assert (hr.azimuth_offsets_deg, hr.tau_u, hr.keep_unrefined, hr.max_candidates) == ((0.0,), 7.5, True, 600)
+    assert hr.depth_scales == d.depth_scales and hr.cap_rule == d.cap_rule  # the rest: the defaults
+    assert CandidateConfig.high_recall(max_candidates=50).max_candidates == 50
+    with pytest.raises(ValueError, match="max_candidates"):
+        CandidateConfig.high_recall(max_candidates=0)
