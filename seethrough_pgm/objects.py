@@ -35,6 +35,7 @@ __all__ = [
     "CHAIR_KEYPOINTS",
     "TABLE_KEYPOINTS",
     "STANDARD_CHAIR_KEYPOINTS",
+    "TEMPLATE_VARIANCE",
     "chair_class",
     "procedural_models",
     "table_class",
@@ -326,7 +327,15 @@ def procedural_models(cls: str, n: int, seed: int = 0) -> tuple[np.ndarray, tupl
     return kp, tuple(m.model_id for m in models), tuple((m.vertices, m.faces) for m in models)
 
 
-def _build(name: str, source: str | DeformableTemplate, priors: bool, n: int, seed: int, with_meshes: bool = False) -> ObjectClass:
+#: Variance kept by each shipped template (``seethrough fit-template`` uses these by default).
+#: The chair keeps 97%, above the paper's 85% floor: 85% reconstructs KeypointNet's real test
+#: chairs to 5.9 cm (even a template fitted on real chairs gets 6.9 cm at 85%), 97% to 2.2 cm,
+#: at the same candidate recall (docs/candidates.md).
+TEMPLATE_VARIANCE: dict[str, float] = {"chair": 0.97, "table": 0.85}
+
+
+def _build(name: str, source: str | DeformableTemplate, priors: bool, n: int, seed: int,
+           variance: float | None = None, with_meshes: bool = False) -> ObjectClass:
     if isinstance(source, DeformableTemplate):
         return ObjectClass.from_template(source, name)
     if source == "shipped":
@@ -334,18 +343,20 @@ def _build(name: str, source: str | DeformableTemplate, priors: bool, n: int, se
     if source == "procedural":
         kp, ids, meshes = procedural_models(name, n, seed)
         names = CHAIR_KEYPOINTS if name == "chair" else TABLE_KEYPOINTS
-        return ObjectClass.from_models(name, names, kp, ids, meshes=meshes if with_meshes else ())
+        return ObjectClass.from_models(name, names, kp, ids, variance=TEMPLATE_VARIANCE[name] if variance is None else variance,
+                                       meshes=meshes if with_meshes else ())
     if source == "keypointnet":
         if name != "chair":
             raise ValueError(f"KeypointNet has no {name!r} models here, only chairs")
         from seethrough_pgm.template import load_keypointnet_chairs
 
         kp, ids = load_keypointnet_chairs(split="train", keypoint_names=CHAIR_KEYPOINTS)
-        return ObjectClass.from_models(name, CHAIR_KEYPOINTS, kp, ids)
+        return ObjectClass.from_models(name, CHAIR_KEYPOINTS, kp, ids, variance=TEMPLATE_VARIANCE[name] if variance is None else variance)
     raise ValueError(f"unknown template source {source!r}; use 'shipped', 'procedural' or 'keypointnet'")
 
 
-def chair_class(source: str | DeformableTemplate = "shipped", *, priors: bool = True, n: int = 400, seed: int = 0) -> ObjectClass:
+def chair_class(source: str | DeformableTemplate = "shipped", *, priors: bool = True, n: int = 400, seed: int = 0,
+                variance: float | None = None) -> ObjectClass:
     """The chair class (8 keypoints, :data:`CHAIR_KEYPOINTS`).
 
     Parameters
@@ -356,10 +367,15 @@ def chair_class(source: str | DeformableTemplate = "shipped", *, priors: bool = 
         ``"keypointnet"`` on KeypointNet's train split (needs ``../shared``).
     priors : bool
         Load the shipped pair priors (``"shipped"`` only).
+    variance : float, optional
+        Variance the refit template keeps (``"procedural"``, ``"keypointnet"``); default
+        ``TEMPLATE_VARIANCE["chair"]`` (0.97), the shipped template's.
     """
-    return _build("chair", source, priors, n, seed)
+    return _build("chair", source, priors, n, seed, variance)
 
 
-def table_class(source: str | DeformableTemplate = "shipped", *, priors: bool = True, n: int = 200, seed: int = 0) -> ObjectClass:
-    """The table class (8 keypoints, :data:`TABLE_KEYPOINTS`); same code path as :func:`chair_class`."""
-    return _build("table", source, priors, n, seed)
+def table_class(source: str | DeformableTemplate = "shipped", *, priors: bool = True, n: int = 200, seed: int = 0,
+                variance: float | None = None) -> ObjectClass:
+    """The table class (8 keypoints, :data:`TABLE_KEYPOINTS`); same code path as :func:`chair_class`
+    (``variance`` default ``TEMPLATE_VARIANCE["table"]``, 0.85)."""
+    return _build("table", source, priors, n, seed, variance)

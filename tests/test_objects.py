@@ -61,8 +61,15 @@ def test_procedural_same_path_for_both_classes():
     t = table_class("procedural", n=30, seed=3)
     assert type(c) is type(t) is ObjectClass
     assert c.model_ids[0].startswith("chair/") and t.model_ids[0].startswith("table/")
-    assert abs(c.template.explained_variance_ratio_.sum() - 0.85) < 0.15
-    assert c.template.explained_variance_ratio_.sum() > 0.85
+    # fewest components above each class's shipped variance (chair 0.97, table 0.85)
+    for obj, v in ((c, 0.97), (t, 0.85)):
+        r = obj.template.explained_variance_ratio_
+        assert r.sum() > v and r[:-1].sum() <= v
+    lean = chair_class("procedural", n=40, seed=3, variance=0.85)
+    assert lean.n_shape < c.n_shape and lean.template.explained_variance_ratio_.sum() > 0.85
+    # the shipped chair template is the procedural fit at its stated variance
+    shipped = chair_class(priors=False)
+    assert shipped.n_shape == chair_class("procedural", n=400, seed=0).n_shape
 
 
 def test_table_candidates_through_the_same_code():

@@ -13,7 +13,8 @@ warm-up + cosine recipe.
 
 Each detection is lifted to 3D with the camera and the chair template: the world azimuth is
 ``alpha`` plus the azimuth of the ray through the box centre, and the floor position and
-scale of the template's mean-shape model (the database model nearest the template mean) are
+scale of the template's mean-shape model (the database model whose keypoints are nearest the
+template mean) are
 the least-squares fit of its projected box to the detected box (:func:`~seethrough_pgm.
 baselines.lift.fit_box`).
 
@@ -691,7 +692,7 @@ class CenterNetDetector:
     threshold : float
         Centre-heatmap threshold (default: the validation-chosen one in the weights' meta).
     object_class : ObjectClass, optional
-        Its template gives the lifted model (nearest to the template mean); default: the
+        Its template gives the lifted model (keypoints nearest the template mean); default: the
         shipped chair class.
     fit_scale : bool
         Fit the scale with the position (prior sigma ``scale_sigma`` on ``log s``).
@@ -722,9 +723,12 @@ class CenterNetDetector:
             object_class = ObjectClass.load(self.config.cls, priors=False)
         self.object_class = object_class
         tpl = object_class.template
-        idx, _ = tpl.nearest(np.zeros((1, object_class.n_shape)))
+        # nearest the mean in keypoint space (metres), not in PCA space: the pick then does not
+        # depend on how many components the template keeps
+        db = tpl.database_
+        idx = int(np.argmin(np.linalg.norm((db - tpl.mean_).reshape(len(db), -1), axis=1)))
         ids = tpl.database_ids_ if getattr(tpl, "database_ids_", None) else object_class.model_ids
-        self.model_id = str(ids[int(idx[0])])
+        self.model_id = str(ids[idx])
         self.mesh_model = model_from_id(self.model_id)
         self.hull = hull_points(self.mesh_model.vertices)
 

@@ -16,8 +16,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="model database: procedural models (default) or KeypointNet's train split")
     parser.add_argument("--n", type=int, default=400, help="number of procedural models")
     parser.add_argument("--seed", type=int, default=0, help="seed of the procedural models")
-    parser.add_argument("--variance", type=float, default=0.85,
-                        help="keep components explaining more than this fraction of the variance")
+    parser.add_argument("--variance", type=float, default=None,
+                        help="keep the fewest components explaining more than this fraction of the "
+                             "variance (default: the shipped template's, chair 0.97, table 0.85)")
     parser.add_argument("--keypointnet", type=Path, default=None,
                         help="path to KeypointNet chair.json (default: ../shared/data/keypointnet/chair.json)")
     parser.add_argument("--out", type=Path, required=True, help="output template JSON")
@@ -30,6 +31,10 @@ def run(args: argparse.Namespace) -> int:
     from seethrough_pgm.objects import CHAIR_KEYPOINTS, TABLE_KEYPOINTS, procedural_models
     from seethrough_pgm.template import DeformableTemplate, load_keypointnet_chairs
 
+    from seethrough_pgm.objects import TEMPLATE_VARIANCE
+
+    if args.variance is None:
+        args.variance = TEMPLATE_VARIANCE[args.cls]
     if not 0.0 < args.variance < 1.0:
         raise CLIError(f"--variance must be in (0, 1), got {args.variance}")
     if args.n < 3:
