@@ -257,3 +257,28 @@ def test_baseline_finds_the_chair(one_chair, name, path):
     assert m["locang"]["precision"] >= 0.5
     with pytest.raises(ValueError, match="camera"):
         method.predict(one_chair.image[:100], one_chair.camera)
+
+
+def test_detector_lift_model():
+    from seethrough_pgm.baselines.detector import (
+        DEFAULT_WEIGHTS,
+        SHIPPED_LIFT_MODEL,
+        CenterNet,
+        CenterNetDetector,
+        DetectorConfig,
+    )
+    from seethrough_pgm.objects import chair_class
+
+    if not DEFAULT_WEIGHTS.is_file():
+        pytest.fail("shipped detector weights missing: seethrough_pgm/data/baselines/detector.pt")
+    # the shipped weights keep the model they were evaluated with, whatever the template
+    assert CenterNetDetector.load_default().model_id == SHIPPED_LIFT_MODEL
+    # otherwise: the database model whose keypoints lie nearest the template mean
+    net = CenterNet(DetectorConfig())
+    chair = chair_class(priors=False)
+    d = CenterNetDetector(net, object_class=chair)
+    t = chair.template
+    i = int(np.argmin(np.linalg.norm((t.database_ - t.mean_).reshape(len(t.database_), -1), axis=1)))
+    assert d.model_id == t.database_ids_[i]
+    assert CenterNetDetector(net, object_class=chair, lift_model="chair/armchair/1571971334").model_id \
+        == "chair/armchair/1571971334"

@@ -13,8 +13,8 @@ warm-up + cosine recipe.
 
 Each detection is lifted to 3D with the camera and the chair template: the world azimuth is
 ``alpha`` plus the azimuth of the ray through the box centre, and the floor position and
-scale of the template's mean-shape model (the database model whose keypoints are nearest the
-template mean) are
+scale of one mean-shape model (the shipped weights: :data:`SHIPPED_LIFT_MODEL`; otherwise the
+database model whose keypoints lie nearest the template mean) are
 the least-squares fit of its projected box to the detected box (:func:`~seethrough_pgm.
 baselines.lift.fit_box`).
 
@@ -59,6 +59,10 @@ __all__ = [
 DENSE_MIN = 0.3
 #: Shipped weights (``seethrough train-detector``; command and seed in the ``.json`` beside).
 DEFAULT_WEIGHTS = DATA_DIR / "baselines" / "detector.pt"
+#: The model the shipped weights lift every detection to, as evaluated in the study: the database
+#: model nearest the mean of the chair template (then kept at 85% of the variance) in PCA space.
+#: Pinned so that the baseline does not change when the shipped template does.
+SHIPPED_LIFT_MODEL = "chair/four_leg_solid/1461111207"
 
 
 def _kp_defaults():
@@ -692,8 +696,12 @@ class CenterNetDetector:
     threshold : float
         Centre-heatmap threshold (default: the validation-chosen one in the weights' meta).
     object_class : ObjectClass, optional
-        Its template gives the lifted model (keypoints nearest the template mean); default: the
-        shipped chair class.
+        The class lifted to; default: the shipped chair class.
+    lift_model : str, optional
+        Id of the model every detection is lifted to (``synth.models.model_from_id``); default:
+        the database model of ``object_class`` whose keypoints lie nearest the template mean.
+        :meth:`load` takes it from the weights' meta (``"lift_model"``), and for the shipped
+        weights it is :data:`SHIPPED_LIFT_MODEL`.
     fit_scale : bool
         Fit the scale with the position (prior sigma ``scale_sigma`` on ``log s``).
     nms_iou : float
@@ -705,7 +713,7 @@ class CenterNetDetector:
 
     def __init__(self, model: CenterNet, threshold: float = 0.3, object_class=None,
                  fit_scale: bool = True, scale_sigma: float = 0.1, nms_iou: float = 0.6,
-                 max_detections: int = 30, meta: dict | None = None) -> None:
+                 max_detections: int = 30, meta: dict | None = None, lift_model: str | None = None) -> None:
         from seethrough_pgm.baselines.lift import hull_points
         from seethrough_pgm.synth.models import model_from_id
 
@@ -722,13 +730,15 @@ class CenterNetDetector:
 
             object_class = ObjectClass.load(self.config.cls, priors=False)
         self.object_class = object_class
-        tpl = object_class.template
-        # nearest the mean in keypoint space (metres), not in PCA space: the pick then does not
-        # depend on how many components the template keeps
-        db = tpl.database_
-        idx = int(np.argmin(np.linalg.norm((db - tpl.mean_).reshape(len(db), -1), axis=1)))
-        ids = tpl.database_ids_ if getattr(tpl, "database_ids_", None) else object_class.model_ids
-        self.model_id = str(ids[idx])
+        if lift_model is None:
+            tpl = object_class.template
+            # nearest the mean in keypoint space (metres), not in PCA space: the pick then does
+            # not depend on how many components the template keeps
+            db = tpl.database_
+            idx = int(np.argmin(np.linalg.norm((db - tpl.mean_).reshape(len(db), -1), axis=1)))
+            ids = tpl.database_ids_ if getattr(tpl, "database_ids_", None) else object_class.model_ids
+            lift_model = str(ids[idx])
+        self.model_id = str(lift_model)
         self.mesh_model = model_from_id(self.model_id)
         self.hull = hull_points(self.mesh_model.vertices)
 
@@ -750,6 +760,10 @@ class CenterNetDetector:
         model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in sd.items()})
         meta = dict(blob.get("meta", {}))
         kwargs.setdefault("threshold", float(meta.get("threshold", 0.3)))
+        if "lift_model" in meta:
+            kwargs.setdefault("lift_model", str(meta["lift_model"]))
+        elif p.resolve() == DEFAULT_WEIGHTS.resolve():
+            kwargs.setdefault("lift_model", SHIPPED_LIFT_MODEL)
         return cls(model, meta=meta, **kwargs)
 
     @classmethod
