@@ -28,10 +28,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from seethrough_pgm.cli import CLIError
-    from seethrough_pgm.objects import CHAIR_KEYPOINTS, TABLE_KEYPOINTS, procedural_models
+    from seethrough_pgm.objects import (
+        CHAIR_KEYPOINTS,
+        TABLE_KEYPOINTS,
+        TEMPLATE_VARIANCE,
+        procedural_models,
+    )
     from seethrough_pgm.template import DeformableTemplate, load_keypointnet_chairs
-
-    from seethrough_pgm.objects import TEMPLATE_VARIANCE
 
     if args.variance is None:
         args.variance = TEMPLATE_VARIANCE[args.cls]
