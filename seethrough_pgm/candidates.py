@@ -152,9 +152,8 @@ class CandidateConfig:
         geometric azimuth plus each offset (degrees; ``(0,)``: the geometric one only), started
         with both keypoints on their rays at the hypothesis's height and only the shape free
         in the pair fit; the refinement frees the translation and keeps the azimuth (and a
-        depth hypothesis's scale) locked. Recall-oriented, more candidates and time: with
-        ``tau_u=7.5`` and ``max_candidates=800`` ground-truth visible keypoints of the
-        synthetic test split reach recall 0.955 (docs/candidates.md).
+        depth hypothesis's scale) locked. Recall-oriented, more candidates and time: part of
+        :meth:`high_recall` (recall 0.958 at a cap of 600, docs/candidates.md).
     azimuth_equal_height_m : float
         Template height difference (metres) below which a raised pair gets azimuth hypotheses.
     cap_rule : {"coverage", "explain"}
@@ -244,7 +243,7 @@ class CandidateConfig:
 
         With noise-free ground-truth visible keypoints of the synthetic test split it reaches
         candidate recall 0.958 (0.15 m, 15 degrees; 268 candidates per image on average) where
-        the defaults reach 0.879 (90 per image), at 1.3x their time. The pipeline keeps the
+        the defaults reach 0.879 (90 per image), at 1.15x their time. The pipeline keeps the
         defaults: with the shipped keypoint network's maps these extra candidates cost
         precision (docs/candidates.md).
         """
