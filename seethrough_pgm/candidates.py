@@ -792,13 +792,7 @@ def propose_pairs(
     )
     P_ = P_.reshape(Np, S, model.P)
     cost = cost.reshape(Np, S)
-    a1, a2 = config.alpha1, config.alpha2
-
-    # data part of the cost -> RMS pixel residual / W
-    reg = a1 * (P_[..., 3] - 1) ** 2 + a2 * (P_[..., 4:] ** 2).sum(-1)
-    rms = np.sqrt(np.maximum(cost - reg, 0) / 2)
-    good = np.isfinite(cost) & (rms < config.max_init_rms)
-    good &= (P_[..., 3] > config.scale_range[0]) & (P_[..., 3] < config.scale_range[1])
+    good = _kept_fits(P_, cost, config)
     # distinct minima per pair: drop a start close to a better start of the same pair
     order = np.argsort(np.where(good, cost, np.inf), axis=1, kind="stable")
     Ps = np.take_along_axis(P_, order[..., None], 1)
@@ -837,11 +831,10 @@ def propose_pairs(
             st[:, 3] = base[:, 3] * ff
             hq = np.repeat(q[pi[hp]], F, 0)
             hk = np.repeat(idx[pi[hp]], F, 0)
-            P2, c2 = solve_pairs(obj, camera, hq, hk, st, config, _model=model, lock_scale=np.ones(len(st), bool))
-            reg2 = a1 * (P2[:, 3] - 1) ** 2 + a2 * (P2[:, 4:] ** 2).sum(-1)
-            rms2 = np.sqrt(np.maximum(c2 - reg2, 0) / 2)
-            g2 = np.isfinite(c2) & (rms2 < config.max_init_rms)
-            g2 &= (P2[:, 3] > config.scale_range[0]) & (P2[:, 3] < config.scale_range[1])
+            lk = np.zeros((len(st), model.P), bool)
+            lk[:, 3] = True  # the scale
+            P2, c2 = solve_pairs(obj, camera, hq, hk, st, config, _model=model, lock=lk)
+            g2 = _kept_fits(P2, c2, config)
             sel = np.concatenate([sel, P2[g2]])
             c_sel = np.concatenate([c_sel, c2[g2]])
             pi = np.concatenate([pi, np.repeat(pi[hp], F)[g2]])
@@ -854,6 +847,16 @@ def propose_pairs(
     src[..., 1] = flat[fidx[pi], 3].astype(np.int64)  # index in the caller's peak list
     return _make(obj, model, sel, L=np.full(len(sel), np.nan), L_init=c_sel, source=src,
                  locked=np.stack([locked, theta_locked], 1))
+
+
+def _kept_fits(P: np.ndarray, cost: np.ndarray, config: CandidateConfig) -> np.ndarray:
+    """Pair fits ``P [..., 4 + k]`` (cost ``L_init``) worth keeping: the RMS of the two
+    keypoints' residuals (the data part of the cost, fraction of the image width) below
+    ``max_init_rms`` and the scale inside ``scale_range`` (dropped, never clamped)."""
+    reg = config.alpha1 * (P[..., 3] - 1) ** 2 + config.alpha2 * (P[..., 4:] ** 2).sum(-1)
+    rms = np.sqrt(np.maximum(cost - reg, 0) / 2)
+    lo, hi = config.scale_range
+    return np.isfinite(cost) & (rms < config.max_init_rms) & (P[..., 3] > lo) & (P[..., 3] < hi)
 
 
 def _geometric_azimuth(obj: ObjectClass, camera: Camera, q: np.ndarray, kp: np.ndarray, height: np.ndarray):
@@ -910,11 +913,7 @@ def _azimuth_hypotheses(obj, camera, config, model, q, idx, sel, c_sel, pi, lock
     lk = np.zeros((len(st), model.P), bool)
     lk[:, :4] = True
     P2, c2 = solve_pairs(obj, camera, q[pi[r]], idx[pi[r]], st, config, _model=model, lock=lk)
-    a1, a2 = config.alpha1, config.alpha2
-    reg2 = a1 * (P2[:, 3] - 1) ** 2 + a2 * (P2[:, 4:] ** 2).sum(-1)
-    rms2 = np.sqrt(np.maximum(c2 - reg2, 0) / 2)
-    g2 = np.isfinite(c2) & (rms2 < config.max_init_rms)
-    g2 &= (P2[:, 3] > config.scale_range[0]) & (P2[:, 3] < config.scale_range[1])
+    g2 = _kept_fits(P2, c2, config)
     n2 = int(g2.sum())
     return (np.concatenate([sel, P2[g2]]), np.concatenate([c_sel, c2[g2]]), np.concatenate([pi, pi[r][g2]]),
             np.concatenate([locked, locked[r][g2]]), np.concatenate([theta_locked, np.ones(n2, bool)]))
@@ -941,15 +940,20 @@ def _depth_factors(config: CandidateConfig, h: np.ndarray, dist: np.ndarray, cam
     # at most depth_max_hypotheses per minimum, whatever the geometry
     n = np.clip(np.ceil((hi - lo) / np.maximum(df, 1e-6)).astype(np.int64) + 1, len(f0),
                 max(config.depth_max_hypotheses - len(f0), len(f0)))
-    out = []
-    for m in range(M):
-        if n[m] <= len(f0):
-            out.append(f0)
-        else:
-            g = np.union1d(f0, np.linspace(lo, hi, int(n[m])))
-            out.append(g[np.abs(g - 1.0) > 1e-9])  # 1.0 is the free fit itself
-    cnt = np.asarray([len(o) for o in out], np.int64)
-    return np.concatenate(out), cnt
+    if M == 0:
+        return np.zeros(0), np.zeros(0, np.int64)
+    # one factor grid per distinct count (a handful), gathered per minimum
+    u, inv = np.unique(np.where(n <= len(f0), 0, n), return_inverse=True)  # 0: the given factors
+    grids = []
+    for v in u.tolist():
+        g = np.union1d(f0, np.linspace(lo, hi, v)) if v else f0
+        grids.append(g[np.abs(g - 1.0) > 1e-9] if v else g)  # 1.0 is the free fit itself
+    lens = np.array([len(g) for g in grids], np.int64)
+    pad = np.full((len(u), int(lens.max())), np.nan)
+    for i, g in enumerate(grids):
+        pad[i, : len(g)] = g
+    rows = pad[inv.ravel()]  # [M, longest], row-major: the minima's factors one after another
+    return rows[~np.isnan(rows)], lens[inv.ravel()]
 
 
 def solve_pairs(
@@ -961,7 +965,6 @@ def solve_pairs(
     config: CandidateConfig = CandidateConfig(),
     _model: Any = None,
     *,
-    lock_scale: np.ndarray | None = None,
     lock: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Solve many pair problems ``L_init`` at once (batched Levenberg-Marquardt in torch).
@@ -974,10 +977,9 @@ def solve_pairs(
         Their keypoint indices in the class.
     starts : ndarray [N, 4 + k]
         Initial ``(x, z, theta, s, p...)``.
-    lock_scale : ndarray [N] of bool, optional
-        Problems whose scale stays at its start (depth hypotheses).
     lock : ndarray [N, 4 + k] of bool, optional
-        Parameters that stay at their start (e.g. the azimuth of azimuth hypotheses).
+        Parameters that stay at their start (the scale of depth hypotheses, the pose of
+        azimuth hypotheses).
 
     Returns
     -------
@@ -992,7 +994,7 @@ def solve_pairs(
     q_t = torch.as_tensor(np.asarray(q, dtype=np.float64))
     idx_t = torch.as_tensor(np.asarray(kp, dtype=np.int64))
     p0 = torch.as_tensor(np.asarray(starts, dtype=np.float64))
-    free_t = _free_mask(len(p0), model.P, lock_scale, lock)
+    free_t = _free_mask(len(p0), model.P, lock)
     W = model.W
     a1, a2 = config.alpha1, config.alpha2
     out_p, out_c = [], []
@@ -1017,17 +1019,12 @@ def solve_pairs(
     return torch.cat(out_p).numpy(), torch.cat(out_c).numpy()
 
 
-def _free_mask(n: int, P: int, lock_scale, lock=None):
-    """``[n, P]`` multiplier of Jacobian columns: 0 on the scale of ``lock_scale [n]`` problems
-    and on every parameter marked in ``lock [n, P]`` (the LM then cannot move them)."""
+def _free_mask(n: int, P: int, lock=None):
+    """``[n, P]`` multiplier of Jacobian columns: 0 on every parameter marked in ``lock [n, P]``
+    (the LM then cannot move it)."""
     import torch
 
     free = torch.ones(n, P, dtype=torch.float64)
-    if lock_scale is not None:
-        ls = torch.as_tensor(np.array(lock_scale, dtype=bool).reshape(-1))
-        if len(ls) != n:
-            raise ValueError(f"lock_scale has {len(ls)} rows for {n} problems")
-        free[ls, 3] = 0.0
     if lock is not None:
         lk = np.asarray(lock, dtype=bool)
         if lk.shape != (n, P):
@@ -1170,8 +1167,11 @@ def refine_candidates(
     priors: Mapping[str, Any] | None = None,
     beta: float = 1.0,
     filter: bool = True,
+    peaks: Sequence[np.ndarray] | None = None,
 ) -> Candidates:
     """Stage 2: refine candidates against the soft maps with the paper's ``L``.
+
+    Parameters the candidates mark in ``locked`` (scale, azimuth) stay where they are.
 
     Parameters
     ----------
@@ -1197,15 +1197,11 @@ def refine_candidates(
     filter : bool
         Apply ``L < tau_u``, near-duplicate merging and the cap; otherwise return every
         refined candidate in input order.
+    peaks : sequence of ndarray, optional
+        Peaks per class keypoint (image x, y, ...), for the cap's ranking by peak coverage
+        (``config.cap_explain_px``, ``config.cap_rule``); without them the cap keeps the
+        lowest ``L``.
     """
-    return _refine(obj, camera, heatmaps, candidates, config, fixed=fixed, priors=priors, beta=beta, filter=filter)
-
-
-def _refine(obj, camera, heatmaps, candidates, config, *, fixed=None, priors=None, beta=1.0, filter=True,
-            lock_scale=None, peaks=None, lock_theta=None):
-    """:func:`refine_candidates`; ``lock_scale [N]`` / ``lock_theta [N]`` keep those candidates'
-    scales / azimuths fixed;
-    ``peaks`` (per class keypoint) for ``config.cap_explain_px``."""
     import torch
 
     maps_np = _check_heatmaps(obj, heatmaps)
@@ -1253,17 +1249,10 @@ def _refine(obj, camera, heatmaps, candidates, config, *, fixed=None, priors=Non
         Jr = sqb * near[..., None, None] * torch.einsum("bfcd,bfcp->bfdp", U, Dd)
         return r.reshape(B, F * 3), Jr.reshape(B, F * 3, model.P)
 
-    if lock_scale is None and candidates.locked[:, 0].any():
-        lock_scale = candidates.locked[:, 0]
-    if lock_theta is None and candidates.locked[:, 1].any():
-        lock_theta = candidates.locked[:, 1]
-    lk = None
-    if lock_theta is not None:
-        lk = np.zeros((n, model.P), bool)
-        lk[:, 2] = np.asarray(lock_theta, dtype=bool).reshape(-1)
-    free_all = _free_mask(n, model.P, lock_scale, lk)
-    locks = np.stack([np.zeros(n, bool) if lock_scale is None else np.asarray(lock_scale, bool).reshape(-1),
-                      np.zeros(n, bool) if lock_theta is None else np.asarray(lock_theta, bool).reshape(-1)], 1)
+    locks = candidates.locked
+    lk = np.zeros((n, model.P), bool)
+    lk[:, 3], lk[:, 2] = locks[:, 0], locks[:, 1]  # scale, azimuth
+    free_all = _free_mask(n, model.P, lk)
 
     def make_fun(maps, fr=None):
         def fun(params):
@@ -1465,4 +1454,4 @@ def generate_candidates(
             raise ValueError(f"heatmaps are for an image of {heatmaps.image_size}, the camera's is {camera.size}")
     props = propose_pairs(obj, camera, peaks, config, heatmaps)
     pk = _class_peaks(obj, peaks, heatmaps, config.max_peaks) if config.cap_explain_px is not None else None
-    return _refine(obj, camera, heatmaps, props, config, peaks=pk)
+    return refine_candidates(obj, camera, heatmaps, props, config, peaks=pk)
