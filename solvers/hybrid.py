@@ -20,6 +20,8 @@ the quantisation error (``info["quantization_error"]``), as for ``cpsat``.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from factors import CompiledGraph, FactorGraph
@@ -335,121 +337,55 @@ def _split_by_cost(todo: list[int], sizes: np.ndarray) -> tuple[list[int], list[
     return mine, parts[1]
 
 
-class _Worker:
-    """One long-lived forked helper process that eliminates components sent over a pipe.
+_POOL = None  # the helper process (concurrent.futures), started on first use and kept
 
-    Forked once (on first use) and kept: forking per call made this process pay copy-on-write
-    faults on every page it touched afterwards, which cost more than the work it handed off.
-    It exits when its pipe closes (at interpreter exit, or when it is dropped).
-    """
 
-    _inst: _Worker | None = None
+def _forget_pool() -> None:
+    """In a forked child the parent's helper is not ours to use."""
+    global _POOL
+    _POOL = None
 
-    def __init__(self) -> None:
-        import os
 
-        r1, w1 = os.pipe()  # tasks: parent -> worker
-        r2, w2 = os.pipe()  # results: worker -> parent
-        pid = os.fork()
-        if pid == 0:
-            os.close(w1)
-            os.close(r2)
-            code = 0
-            try:
-                self._serve(r1, w2)
-            except BaseException:
-                code = 1
-            finally:
-                os._exit(code)
-        os.close(r1)
-        os.close(w2)
-        self.pid, self.tx, self.rx = pid, w1, r2
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool)
 
-    @staticmethod
-    def _read(fd: int, n: int) -> bytes:
-        import os
 
-        parts, got = [], 0
-        while got < n:
-            b = os.read(fd, n - got)
-            if not b:
-                raise EOFError
-            parts.append(b)
-            got += len(b)
-        return b"".join(parts)
+def _helper():
+    """A one-process pool forked on first use and kept: forking per call made this process pay
+    copy-on-write faults on every page it touched afterwards, more than the work handed off.
+    None where ``fork`` is missing or fails."""
+    global _POOL
+    import atexit
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
 
-    @staticmethod
-    def _write(fd: int, data: bytes) -> None:
-        import os
-
-        view = memoryview(len(data).to_bytes(8, "little") + data)
-        while view:
-            view = view[os.write(fd, view) :]
-
-    def _serve(self, rx: int, tx: int) -> None:
-        import pickle
-
-        while True:
-            try:
-                size = int.from_bytes(self._read(rx, 8), "little")
-            except EOFError:
-                return
-            max_width, comps, tasks = pickle.loads(self._read(rx, size))
-            out = {}
-            for c, (cu, ce, ct, chv, chs) in zip(comps, tasks, strict=True):
-                res = _eliminate_only(cu, ce, ct, chv, chs, max_width)
-                if res is not None:
-                    out[c] = (res[0].astype(np.int8), res[1], res[2], "elimination")
-            self._write(tx, pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))
-
-    def submit(self, max_width: int, comps: list[int], tasks: list) -> None:
-        import pickle
-
-        self._write(self.tx, pickle.dumps((max_width, comps, tasks), protocol=pickle.HIGHEST_PROTOCOL))
-
-    def result(self) -> dict:
-        import pickle
-
-        size = int.from_bytes(self._read(self.rx, 8), "little")
-        got = pickle.loads(self._read(self.rx, size))
-        return {c: (v[0].astype(np.int64), v[1], v[2], v[3]) for c, v in got.items()}
-
-    def close(self) -> None:
-        import os
-
-        for fd in (self.tx, self.rx):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-        try:
-            os.waitpid(self.pid, 0)
-        except ChildProcessError:
-            pass
-
-    @classmethod
-    def get(cls) -> _Worker | None:
-        import atexit
-        import os
-
-        if not hasattr(os, "fork"):
+    if _POOL is None:
+        if "fork" not in multiprocessing.get_all_start_methods():
             return None
-        if cls._inst is None:
-            try:
-                cls._inst = cls()
-            except OSError:
-                return None
-            atexit.register(cls._drop)
-            if hasattr(os, "register_at_fork"):
-                # a process forked from this one must not talk to our worker
-                os.register_at_fork(after_in_child=lambda: setattr(cls, "_inst", None))
-        return cls._inst
+        try:
+            _POOL = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
+        except OSError:
+            return None
+        atexit.register(_shutdown_pool)  # before interpreter teardown, not during it
+    return _POOL
 
-    @classmethod
-    def _drop(cls) -> None:
-        if cls._inst is not None:
-            cls._inst.close()
-            cls._inst = None
+
+def _shutdown_pool() -> None:
+    global _POOL
+    if _POOL is not None:
+        _POOL.shutdown(wait=True)
+        _POOL = None
+
+
+def _eliminate_tasks(max_width, comps, tasks) -> dict:
+    """The helper's job: ``{component: (labels int8, bound, status, method)}`` of the tasks
+    narrow enough to eliminate."""
+    out = {}
+    for c, (cu, ce, ct, chv, chs) in zip(comps, tasks, strict=True):
+        res = _eliminate_only(cu, ce, ct, chv, chs, max_width)
+        if res is not None:
+            out[c] = (res[0].astype(np.int8), res[1], res[2], "elimination")
+    return out
 
 
 def _fork_eliminate(tasks, comps, max_width):
@@ -457,24 +393,24 @@ def _fork_eliminate(tasks, comps, max_width):
     process; returns a handle for :func:`_collect`, or None when no helper is possible."""
     if not tasks:
         return None
-    w = _Worker.get()
-    if w is None:
+    pool = _helper()
+    if pool is None:
         return None
     try:
-        w.submit(max_width, list(comps), [t[1:] for t in tasks])
-    except OSError:
-        _Worker._drop()
+        fut = pool.submit(_eliminate_tasks, max_width, list(comps), [t[1:] for t in tasks])
+    except (OSError, RuntimeError):  # a broken pool: solve everything here
+        _forget_pool()
         return None
-    return w, None, list(comps)
+    return fut, None, list(comps)
 
 
 def _collect(child) -> dict:
-    w = child[0]
     try:
-        return w.result()
-    except (EOFError, OSError, Exception):  # the helper died: everything is solved here
-        _Worker._drop()
+        got = child[0].result()
+    except Exception:  # noqa: BLE001 - the helper died: everything is solved here
+        _forget_pool()
         return {}
+    return {c: (v[0].astype(np.int64), v[1], v[2], v[3]) for c, v in got.items()}
 
 
 def _eliminate_only(u, e, t, hv, hs, max_width):
