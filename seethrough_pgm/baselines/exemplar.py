@@ -75,6 +75,8 @@ CHAIR_HEIGHT = (0.7, 1.1)
 #: Windows kept (best z first) for non-maximum suppression.
 MAX_CANDIDATES = 600
 _MARGIN = 4  # pixels between the object's box and the template window
+#: Slope of the mockup score ``1 / (1 + exp(-SCORE_SLOPE (score - threshold)))`` (0.5 at it).
+_SCORE_SLOPE = 4.0
 
 
 def hog_blocks(image: np.ndarray) -> np.ndarray:
@@ -648,7 +650,7 @@ class ExemplarDetector:
         dets = []
         for i in range(len(e)):
             mid = self.bank.model_ids[e[i]]
-            score = 1.0 / (1.0 + math.exp(-4.0 * (z[i] - self.threshold)))  # 0.5 at the threshold
+            score = 1.0 / (1.0 + math.exp(-_SCORE_SLOPE * (z[i] - self.threshold)))  # 0.5 at the threshold
             dets.append((boxes[i], score, float(theta[i]), self._models[mid], self._hulls[mid]))
         return lift_detections(dets, camera, self.object_class, method=self.name, fit_scale=False,
                                timings={"detect": t_det},
@@ -766,8 +768,8 @@ def calibrate_threshold_locang(detector: ExemplarDetector, folder: str | Path, n
         ann = ds.annotation(i)
         mk = lowered.predict(ds.image(i), ann.camera)
         z = np.array([o.score for o in mk.objects], float)
-        # predict's score is 1 / (1 + exp(-4 (z - threshold))): back to the calibrated score
-        z = t0 + np.log(np.clip(z, 1e-12, 1 - 1e-12) / np.clip(1 - z, 1e-12, None)) / 4
+        # predict's logistic score, back to the calibrated score
+        z = t0 + np.log(np.clip(z, 1e-12, 1 - 1e-12) / np.clip(1 - z, 1e-12, None)) / _SCORE_SLOPE
         scene = ann.scene
         keep = [a.index for a in ann.objects if scene.objects[a.index].cls == "chair"]
         gt = SceneObjects.from_scene(Scene(tuple(scene.objects[j] for j in keep)))
@@ -793,7 +795,6 @@ def calibrate_threshold_locang(detector: ExemplarDetector, folder: str | Path, n
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Build the shipped bank: ``python -m seethrough_pgm.baselines.exemplar --out ... --val DIR``."""
-    import shlex
 
     ap = argparse.ArgumentParser(prog="python -m seethrough_pgm.baselines.exemplar",
                                  description="render, whiten and calibrate the exemplar bank")
@@ -828,8 +829,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         out = Path(a.out)
         bank, views = ExemplarBank.load(out), ExemplarBank.load(out.with_name("exemplar_views.npz"))
         cal = _calibrate(ExemplarDetector(bank, views), a.val, a.n_val, a.objective)
-        cmd = "python -m seethrough_pgm.baselines.exemplar " + " ".join(
-            shlex.quote(v) for v in (argv if argv is not None else sys.argv[1:]))
+        cmd = _command(argv)
         meta = {**views.meta, "calibration": {**cal, "folder": a.val}, "calibration_command": cmd}
         replace(views, threshold=cal["threshold"], meta=meta).save(out.with_name("exemplar_views.npz"))
         print(f"threshold {cal['threshold']:.2f} (val F1 {cal['f1']:.3f}) -> {out.with_name('exemplar_views.npz')}")
@@ -839,8 +839,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                              exemplar_negatives=a.exemplar_negatives,
                              keep_models_per_style=a.keep_models_per_style)
     meta = dict(bank.meta)
-    meta["command"] = "python -m seethrough_pgm.baselines.exemplar " + " ".join(
-        shlex.quote(v) for v in (argv if argv is not None else sys.argv[1:]))
+    meta["command"] = _command(argv)
     thr = views.threshold
     if a.val:
         cal = _calibrate(ExemplarDetector(bank, views), a.val, a.n_val, a.objective)
@@ -852,6 +851,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     replace(views, threshold=thr, meta={**meta, "pooled": "view"}).save(out.with_name("exemplar_views.npz"))
     print(f"{len(bank)} exemplars, {len(views)} views, threshold {thr:.2f} -> {out}")
     return 0
+
+
+def _command(argv: Sequence[str] | None) -> str:
+    """The command line that made a bank (recorded in its JSON)."""
+    import shlex
+
+    return "python -m seethrough_pgm.baselines.exemplar " + shlex.join(argv if argv is not None else sys.argv[1:])
 
 
 def _calibrate(detector: ExemplarDetector, folder: str, n: int, objective: str) -> dict:
