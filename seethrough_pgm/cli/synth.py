@@ -49,7 +49,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-
     from seethrough_pgm.synth.scenes import FAMILIES, HELD_OUT_FAMILY
 
     if args.n < 0:

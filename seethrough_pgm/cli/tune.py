@@ -70,12 +70,11 @@ def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     detector = keypoint_detector_arg(args.keypoints, "--keypoints") if args.keypoints else args.detector
     try:
-        import optuna  # noqa: F401
-    except ImportError:
-        raise CLIError("tuning needs optuna, an optional extra: pip install 'seethrough-pgm[tune]'") from None
-    res = tune(data, args.scenes, args.trials, args.seed, detector=detector, base_config=base, space=space,
-               progress=not args.quiet,
-               time_budget_s=60 * args.minutes if args.minutes else None)
+        res = tune(data, args.scenes, args.trials, args.seed, detector=detector, base_config=base, space=space,
+                   progress=not args.quiet,
+                   time_budget_s=60 * args.minutes if args.minutes else None)
+    except ImportError as exc:  # optuna, an optional extra: tune() says how to install it
+        raise CLIError(str(exc)) from None
     cfg = (base or InferenceConfig()).replace(**res["best"])
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -313,7 +313,6 @@ def _dataset_seeds(folders: Sequence[str | Path]) -> list:
 
 
 # ------------------------------------------------------------------ training
-
 def restore_state(state: dict, model, ema, opt, rng: np.random.Generator) -> None:
     """Put a checkpoint's model, EMA, optimiser and both RNG states back (in place)."""
     model.load_state_dict(state["model"])
@@ -331,6 +330,7 @@ def resume_state(out: Path, checkpoint=None, fresh: bool = False) -> tuple[Path,
         return ckpt_path, None
     # our own file: optimiser state and numpy RNG state need the full unpickler
     return ckpt_path, torch.load(ckpt_path, map_location="cpu", weights_only=False)
+
 
 def _split_folders(data) -> tuple[list[Path], list[Path] | None]:
     items = [data] if isinstance(data, (str, Path)) else list(data)
