@@ -340,18 +340,18 @@ def _build(name: str, source: str | DeformableTemplate, priors: bool, n: int, se
         return ObjectClass.from_template(source, name)
     if source == "shipped":
         return ObjectClass.load(name, priors=priors)
+    var = TEMPLATE_VARIANCE[name] if variance is None else variance
     if source == "procedural":
         kp, ids, meshes = procedural_models(name, n, seed)
         names = CHAIR_KEYPOINTS if name == "chair" else TABLE_KEYPOINTS
-        return ObjectClass.from_models(name, names, kp, ids, variance=TEMPLATE_VARIANCE[name] if variance is None else variance,
-                                       meshes=meshes if with_meshes else ())
+        return ObjectClass.from_models(name, names, kp, ids, variance=var, meshes=meshes if with_meshes else ())
     if source == "keypointnet":
         if name != "chair":
             raise ValueError(f"KeypointNet has no {name!r} models here, only chairs")
         from seethrough_pgm.template import load_keypointnet_chairs
 
         kp, ids = load_keypointnet_chairs(split="train", keypoint_names=CHAIR_KEYPOINTS)
-        return ObjectClass.from_models(name, CHAIR_KEYPOINTS, kp, ids, variance=TEMPLATE_VARIANCE[name] if variance is None else variance)
+        return ObjectClass.from_models(name, CHAIR_KEYPOINTS, kp, ids, variance=var)
     raise ValueError(f"unknown template source {source!r}; use 'shipped', 'procedural' or 'keypointnet'")
 
 
