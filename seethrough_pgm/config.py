@@ -144,7 +144,10 @@ class InferenceConfig:
                     raise ValueError(f"config field 'solver_params' must be a dict, got {v!r}")
                 continue
             if f.name == "candidates":
-                self.candidate_config()  # validates names and values
+                if not isinstance(v, dict):
+                    raise ValueError(f"config field 'candidates' must be a dict, got {v!r}")
+                if v:  # validates names and values (an empty dict needs no candidate module)
+                    self.candidate_config()
                 continue
             if v is None and f.name in ("tau_m", "nms_radius", "tau_u", "sigma"):
                 continue
