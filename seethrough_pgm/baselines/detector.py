@@ -39,6 +39,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from seethrough_pgm.atomic import atomic_path, write_text
 from seethrough_pgm.paths import DATA_DIR
 
 __all__ = [
@@ -580,14 +581,13 @@ def train_detector(data, out: str | Path, config: DetectorTrainConfig,
         return config.lr * warm * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * prog)))
 
     def save_ckpt() -> None:
-        tmp = ckpt_path.with_name(ckpt_path.name + ".tmp")
-        ckpt_path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save({"model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
-                    "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                    "history": _plain(hist), "best": _plain(best), "steps": steps, "seen": seen,
-                    "train_seconds": seconds, "next_eval": next_eval,
-                    "model_config": mcfg.to_dict(), "train_config": asdict(config)}, tmp)
-        tmp.replace(ckpt_path)
+        # plain numbers only: the file must load with weights_only=True
+        with atomic_path(ckpt_path) as tmp:
+            torch.save({"model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
+                        "rng": _plain(rng.bit_generator.state), "torch_rng": torch.get_rng_state(),
+                        "history": _plain(hist), "best": _plain(best), "steps": steps, "seen": seen,
+                        "train_seconds": seconds, "next_eval": next_eval,
+                        "model_config": mcfg.to_dict(), "train_config": _plain(asdict(config))}, tmp)
 
     def evaluate_and_save(losses: list) -> None:
         nonlocal best
@@ -679,10 +679,9 @@ def save_weights(path: str | Path, model: CenterNet, config: DetectorConfig, met
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     sd = {k: (v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items()}
-    tmp = p.with_name(p.name + ".tmp")
-    torch.save({"config": config.to_dict(), "ema": sd, "meta": _plain(meta)}, tmp)
-    tmp.replace(p)
-    p.with_suffix(".json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
+    with atomic_path(p) as tmp:
+        torch.save({"config": config.to_dict(), "ema": sd, "meta": _plain(meta)}, tmp)
+    write_text(p.with_suffix(".json"), json.dumps(_plain(meta), indent=1, sort_keys=True) + "\n")
 
 
 # ------------------------------------------------------------------ inference
@@ -745,20 +744,24 @@ class CenterNetDetector:
     @classmethod
     def load(cls, path: str | Path, **kwargs) -> CenterNetDetector:
         """Weights written by ``seethrough train-detector`` (or its checkpoint)."""
+        from seethrough_pgm.keypoints.detector import safe_torch_load
+
         p = Path(path)
         if not p.is_file():
             raise FileNotFoundError(f"{p}: no detector weights there")
-        try:
-            blob = torch.load(p, map_location="cpu", weights_only=False)
-        except Exception as exc:  # noqa: BLE001 - any unpickling problem is a bad file
-            raise ValueError(f"{p}: not a detector weights file ({exc})") from None
+        # weights_only: a crafted file must not run code while it is read
+        blob = safe_torch_load(p, "detector weights file")
         if not isinstance(blob, dict) or not ({"config", "model_config"} & set(blob)):
             raise ValueError(f"{p}: not a detector weights file (no config)")
-        config = DetectorConfig.from_dict(blob.get("config") or blob["model_config"])
-        model = CenterNet(config)
-        sd = blob.get("ema") or blob["model"]
-        model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in sd.items()})
-        meta = dict(blob.get("meta", {}))
+        try:
+            config = DetectorConfig.from_dict(blob.get("config") or blob["model_config"])
+            model = CenterNet(config)
+            sd = blob.get("ema") or blob["model"]
+            model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in sd.items()})
+            meta = dict(blob.get("meta", {}))
+        except Exception as exc:  # noqa: BLE001 - a readable file of the wrong content
+            raise ValueError(f"{p}: not a usable detector weights file ({type(exc).__name__}: "
+                             f"{str(exc).splitlines()[0][:200] if str(exc) else ''})") from None
         kwargs.setdefault("threshold", float(meta.get("threshold", 0.3)))
         if "lift_model" in meta:
             kwargs.setdefault("lift_model", str(meta["lift_model"]))

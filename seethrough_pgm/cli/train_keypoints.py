@@ -98,12 +98,14 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     if args.init:
-        import torch
+        from seethrough_pgm.keypoints.detector import safe_torch_load
 
-        try:
-            blob = torch.load(args.init, map_location="cpu", weights_only=True)
+        try:  # weights_only: a crafted file cannot run code
+            blob = safe_torch_load(args.init, "keypoint weights file")
             mcfg = ModelConfig.from_dict(blob["config"])
-        except Exception as exc:  # noqa: BLE001 - any unreadable file is bad input here
+        except ValueError as exc:
+            raise CLIError(f"--init: {exc}") from None
+        except Exception as exc:  # noqa: BLE001 - readable, but not keypoint weights
             raise CLIError(f"--init {args.init}: not a keypoint weights file ({exc})") from None
     tcfg = TrainConfig(
         epochs=args.epochs,

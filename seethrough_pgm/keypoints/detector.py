@@ -22,10 +22,43 @@ from .maps import Heatmaps, stride_transform
 from .model import KeypointNet, ModelConfig
 from .peaks import peaks as _peaks
 
-__all__ = ["KeypointDetector", "DEFAULT_WEIGHTS", "load_image", "as_rgb_uint8"]
+__all__ = ["KeypointDetector", "DEFAULT_WEIGHTS", "load_image", "as_rgb_uint8", "safe_torch_load"]
 
 #: The shipped weights (trained on our synthetic renders; see ``docs/keypoints.md``).
 DEFAULT_WEIGHTS = DATA_DIR / "keypoints" / "detector.pt"
+
+
+def _numpy_scalar_globals() -> list:
+    """What numpy scalars in older checkpoints need (``np.float64`` in their history): the
+    scalar constructor and the numeric dtypes, nothing that can call other code."""
+    core = getattr(np, "_core", None) or np.core
+    dt = np.dtypes
+    return [core.multiarray.scalar, np.dtype] + [
+        getattr(dt, n) for n in ("Float16DType", "Float32DType", "Float64DType", "Int8DType",
+                                 "Int16DType", "Int32DType", "Int64DType", "UInt8DType",
+                                 "BoolDType") if hasattr(dt, n)]
+
+
+def safe_torch_load(path: str | Path, what: str = "weights file"):
+    """``torch.load(path, weights_only=True)``: tensors and plain containers only, so a crafted
+    file cannot run code while it is read (numpy scalars are allowed for older checkpoints).
+
+    Raises
+    ------
+    FileNotFoundError
+        Where there is no file.
+    ValueError
+        For anything that does not unpickle under those rules, naming the path and ``what``.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: no {what} there")
+    try:
+        with torch.serialization.safe_globals(_numpy_scalar_globals()):
+            return torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unpickling problem is a bad file
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ValueError(f"{p}: not a {what} ({type(exc).__name__}: {first[:200]})") from None
 
 
 def load_image(path: str | Path) -> np.ndarray:
@@ -130,21 +163,22 @@ class KeypointDetector:
         p = Path(path)
         if not p.is_file():
             raise FileNotFoundError(f"{p}: no keypoint weights there")
-        try:
-            blob = torch.load(p, map_location="cpu", weights_only=True)
-        except Exception as exc:  # noqa: BLE001 - any unpickling problem is a bad file
-            raise ValueError(f"{p}: not a keypoint weights file ({exc})") from None
+        blob = safe_torch_load(p, "keypoint weights file")
         if not isinstance(blob, dict) or "config" not in blob:
             raise ValueError(f"{p}: not a keypoint weights file (no 'config')")
-        config = ModelConfig.from_dict(blob["config"])
-        model = KeypointNet(config)
-        state = blob.get("ema") or blob.get("model") or blob.get("state_dict")
-        state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
-        model.load_state_dict(state)
-        meta = dict(blob.get("meta", {}))
-        side = p.with_suffix(".json")
-        if side.is_file():
-            meta.update(json.loads(side.read_text()))
+        try:
+            config = ModelConfig.from_dict(blob["config"])
+            model = KeypointNet(config)
+            state = blob.get("ema") or blob.get("model") or blob.get("state_dict")
+            state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
+            model.load_state_dict(state)
+            meta = dict(blob.get("meta", {}))
+            side = p.with_suffix(".json")
+            if side.is_file():
+                meta.update(json.loads(side.read_text()))
+        except Exception as exc:  # noqa: BLE001 - a readable file of the wrong content
+            raise ValueError(f"{p}: not a usable keypoint weights file "
+                             f"({type(exc).__name__}: {str(exc).splitlines()[0][:200] if str(exc) else ''})") from None
         kwargs.setdefault("threshold", float(meta.get("threshold", 0.3)))
         kwargs.setdefault("nms_radius", float(meta.get("nms_radius", 8.0)))
         return cls(model, meta=meta, **kwargs)

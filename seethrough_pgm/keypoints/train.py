@@ -32,6 +32,8 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from seethrough_pgm.atomic import atomic_path, write_text
+
 from .data import KeypointData, load_keypoint_data
 from .evaluate import choose_threshold, f1_score, format_metrics, keypoint_metrics
 from .maps import Heatmaps, keypoint_maps, stride_transform
@@ -278,11 +280,16 @@ def save_weights(path: str | Path, model: KeypointNet, state: dict | None, meta:
     p.parent.mkdir(parents=True, exist_ok=True)
     sd = state if state is not None else model.state_dict()
     sd = {k: (v.half() if v.is_floating_point() else v) for k, v in sd.items()}
-    blob = {"config": model.config.to_dict(), "ema": sd, "meta": meta}
-    tmp = p.with_name(p.name + ".tmp")
-    torch.save(blob, tmp)
-    tmp.replace(p)
-    p.with_suffix(".json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
+    blob = {"config": model.config.to_dict(), "ema": sd, "meta": plain(meta)}
+    with atomic_path(p) as tmp:
+        torch.save(blob, tmp)
+    write_text(p.with_suffix(".json"), json.dumps(plain(meta), indent=1, sort_keys=True) + "\n")
+
+
+def plain(obj):
+    """``obj`` with numpy scalars turned into Python numbers (a JSON round trip), so files made
+    from it load with ``torch.load(weights_only=True)``."""
+    return json.loads(json.dumps(obj, default=lambda v: v.item() if hasattr(v, "item") else str(v)))
 
 
 def _dataset_seeds(folders: Sequence[str | Path]) -> list:
@@ -328,8 +335,24 @@ def resume_state(out: Path, checkpoint=None, fresh: bool = False) -> tuple[Path,
     ckpt_path = Path(checkpoint) if checkpoint else Path(out).with_name(Path(out).name + ".ckpt")
     if not ckpt_path.is_file() or fresh:
         return ckpt_path, None
-    # our own file: optimiser state and numpy RNG state need the full unpickler
-    return ckpt_path, torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    return ckpt_path, load_checkpoint(ckpt_path)
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """A training checkpoint, read with ``weights_only=True`` (a crafted file cannot run code).
+
+    Everything a checkpoint holds is tensors, numbers, strings and containers: the optimiser
+    state, the numpy RNG state (a dict of ints) and the torch RNG state (a tensor); older
+    checkpoints' numpy scalars are allowed. Raises ValueError naming the file otherwise.
+    """
+    from .detector import safe_torch_load
+
+    state = safe_torch_load(path, "training checkpoint")
+    missing = [k for k in ("model", "ema", "opt", "rng", "torch_rng") if not isinstance(state, dict)
+               or k not in state]
+    if missing:
+        raise ValueError(f"{path}: not a training checkpoint (no {missing[0]!r})")
+    return state
 
 
 def _split_folders(data) -> tuple[list[Path], list[Path] | None]:
@@ -431,7 +454,9 @@ def train(
         )
     else:
         if init is not None:  # start from shipped-format weights (fine-tuning, no checkpoint)
-            blob = torch.load(init, map_location="cpu", weights_only=True)
+            from .detector import safe_torch_load
+
+            blob = safe_torch_load(init, "keypoint weights file")
             if ModelConfig.from_dict(blob["config"]) != model_config:
                 raise ValueError(f"--init {init}: its architecture differs from the one asked for")
             model.load_state_dict(
@@ -508,27 +533,26 @@ def train(
         return config.lr * warm * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, progress))))
 
     def save_ckpt():
-        tmp = ckpt_path.with_name(ckpt_path.name + ".tmp")
-        ckpt_path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save(
-            {
-                "model": model.state_dict(),
-                "ema": ema.state_dict(),
-                "opt": opt.state_dict(),
-                "rng": rng.bit_generator.state,
-                "torch_rng": torch.get_rng_state(),
-                "history": hist,
-                "best": best,
-                "epoch": epoch,
-                "steps": total_steps,
-                "seen": seen,
-                "train_seconds": train_seconds,
-                "model_config": cfg.to_dict(),
-                "train_config": asdict(config),
-            },
-            tmp,
-        )
-        tmp.replace(ckpt_path)
+        # plain numbers only: the file must load with weights_only=True
+        with atomic_path(ckpt_path) as tmp:
+            torch.save(
+                {
+                    "model": model.state_dict(),
+                    "ema": ema.state_dict(),
+                    "opt": opt.state_dict(),
+                    "rng": plain(rng.bit_generator.state),
+                    "torch_rng": torch.get_rng_state(),
+                    "history": plain(hist),
+                    "best": plain(best),
+                    "epoch": epoch,
+                    "steps": total_steps,
+                    "seen": seen,
+                    "train_seconds": train_seconds,
+                    "model_config": cfg.to_dict(),
+                    "train_config": plain(asdict(config)),
+                },
+                tmp,
+            )
 
     last_ckpt = [time.perf_counter()]
     try:
