@@ -93,11 +93,17 @@ class InferenceConfig:
     refit : bool
         Re-fit unselected candidates with the max-mixture prior between rounds.
     solver : str
-        Name of a registered MAP solver (``solvers.available()``).
+        Name of a registered MAP solver (``solvers.available()``). The default, ``hybrid``, is
+        exact and its work is bounded deterministically (elimination width, component sizes,
+        one CP-SAT worker), so the same image gives the same selection on an idle or a
+        saturated machine.
     solver_params : dict
-        Keyword hyper-parameters for the solver (e.g. ``{"time_limit": 5.0}``).
+        Keyword hyper-parameters for the solver. The default's ``time_limit`` (300 s) is only a
+        safety net, far above a round's typical time (milliseconds); when it fires, the round's
+        ``status`` is not ``OPTIMAL`` and its ``stop_reason`` is ``time_limit``.
     seed : int
-        Seed for everything random downstream (solver seed, refit starts).
+        Seed for everything random downstream (the solver's ``seed`` where it takes one and
+        ``solver_params`` does not set it).
     candidates : dict
         Overrides of :class:`seethrough_pgm.candidates.CandidateConfig` fields for the
         candidate stage (e.g. ``{"max_candidates": 800}``); ``{}``: its defaults. ``tau_u``
@@ -123,8 +129,8 @@ class InferenceConfig:
     pairwise: bool = True
     iterations: int = 3
     refit: bool = True
-    solver: str = "cpsat"
-    solver_params: dict = field(default_factory=lambda: {"time_limit": 10.0})
+    solver: str = "hybrid"
+    solver_params: dict = field(default_factory=lambda: {"time_limit": 300.0})
     seed: int = 0
     candidates: dict = field(default_factory=dict)
 

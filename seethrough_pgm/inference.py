@@ -431,6 +431,12 @@ def _unaries(block: CandidateBlock, heatmaps, camera, sigma: float, config):
     return U, xc, int(clipped.sum())
 
 
+def _stop_reason(res) -> str | None:
+    """Why the solver stopped (``completed``, ``time_limit``, ...), as a string."""
+    r = getattr(res, "stop_reason", None)
+    return None if r is None else str(getattr(r, "value", r))
+
+
 def infer(
     candidates: Mapping[str, CandidateBlock],
     heatmaps: Mapping[str, Any],
@@ -504,14 +510,24 @@ def infer(
                                   unary_clipped=ncl)
         t2 = time.perf_counter()
         n = graph.n_variables
+        fallback = False
         if n:
             params = dict(config.solver_params)
+            if "seed" not in params and "seed" in solvers.get(config.solver)._param_names():
+                params["seed"] = config.seed
             res = solvers.solve(graph, config.solver, **params)
             labels = np.asarray(res.labels, int)
             status, energy, bound = str(res.status), float(res.energy), res.bound
+            stop_reason = _stop_reason(res)
+            # an unproven labeling may be worse than selecting nothing (always feasible: every
+            # hard constraint here forbids selecting, never requires it)
+            empty = np.zeros(n, int)
+            e0 = float(graph.energy(empty))
+            if not energy <= e0:
+                labels, energy, fallback = empty, e0, True
         else:
             labels = np.zeros(0, int)
-            status, energy, bound = "EMPTY", 0.0, None
+            status, energy, bound, stop_reason = "EMPTY", 0.0, None, None
         t3 = time.perf_counter()
         offs = np.cumsum([0] + [len(b) for b in blocks])
         new = 0
@@ -530,6 +546,7 @@ def infer(
             "pairwise_factors": info.n_pairwise, "exclusions": info.n_exclusions,
             "unary_clipped": info.unary_clipped, "pair_terms": info.n_pair_terms,
             "pair_clipped": info.pair_clipped, "solver": config.solver, "status": status,
+            "stop_reason": stop_reason, "empty_fallback": fallback,
             "energy": energy, "bound": None if bound is None else float(bound),
             "time_refit": t_refit, "time_unary": t1 - t0 - t_refit, "time_graph": t2 - t1,
             "time_solve": t3 - t2,

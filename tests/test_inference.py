@@ -225,3 +225,44 @@ def test_unknown_solver():
     cands, hm = _weak_scene()
     with pytest.raises(ValueError, match="unknown solver 'nope'"):
         infer({"chair": cands}, {"chair": hm}, CAM, {}, InferenceConfig(solver="nope"), sigma=SIGMA)
+
+
+def test_default_selection_is_exact_and_not_clock_bound():
+    import solvers
+
+    for cfg in (InferenceConfig(), InferenceConfig.load_default()):
+        assert solvers.get(cfg.solver).exact, cfg.solver
+        # a wall-clock limit only as a safety net, far above a round's time (milliseconds)
+        assert cfg.solver_params.get("time_limit", float("inf")) >= 60.0
+    cands, hm = _weak_scene()
+    r = infer({"chair": cands}, {"chair": hm}, CAM, {("chair", "chair"): GaussPrior()},
+              InferenceConfig.load_default(), sigma=SIGMA)
+    assert all(s["status"] in ("OPTIMAL", "EMPTY") for s in r.stats)
+    assert r.stats[0]["stop_reason"] == "completed" and not r.stats[0]["empty_fallback"]
+
+
+def test_worse_than_empty_labeling_is_never_kept():
+    import solvers
+    from solvers.base import Outcome, Solver, Status
+
+    @solvers.register
+    class _AllOn(Solver):  # selects everything, unproven: worse than selecting nothing here
+        name = "test_all_on"
+
+        def __init__(self, *, time_limit=None, seed=0):
+            self.time_limit, self.seed = time_limit, seed
+
+        def _solve(self, graph, init, run):
+            return Outcome(np.ones(graph.n_variables, np.int64), status=Status.FEASIBLE)
+
+    try:
+        a = block("chair", [[0.0, 3.0, 0.0, 1.0]])
+        far = block("chair", [[2.0, 6.0, 0.0, 1.0]])  # no evidence: positive unary
+        hm = maps_for([(a, 0.95)])
+        cfg = InferenceConfig(solver="test_all_on", solver_params={}, iterations=1, pairwise=False)
+        r = infer({"chair": far}, {"chair": hm}, CAM, {}, cfg, sigma=SIGMA)
+        st = r.stats[0]
+        assert st["empty_fallback"] and st["selected"] == 0 and len(r.selected[0]) == 0
+        assert st["energy"] == 0.0 and st["status"] == "FEASIBLE"
+    finally:
+        solvers.base._REGISTRY.pop("test_all_on", None)
