@@ -52,12 +52,23 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 
 def _check_size(width: Any, height: Any) -> tuple[int, int]:
+    from seethrough_pgm.images import MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE
+
     for name, v in (("width", width), ("height", height)):
-        if isinstance(v, bool) or not float(v).is_integer() or int(v) < 1:
+        try:
+            ok = not isinstance(v, bool) and float(v).is_integer() and int(v) >= 1
+        except (TypeError, ValueError, OverflowError):
+            ok = False
+        if not ok:
             raise ValueError(
                 f"camera {name} must be a positive integer number of pixels, got {v!r}"
                 + ("; the eye height is height_m" if name == "height" else "")
             )
+        if int(v) > MAX_IMAGE_SIDE:
+            raise ValueError(f"camera {name} {int(v)} exceeds the largest image side, {MAX_IMAGE_SIDE} px")
+    if int(width) * int(height) > MAX_IMAGE_PIXELS:
+        raise ValueError(f"camera size {int(width)}x{int(height)} exceeds the largest image, "
+                         f"{MAX_IMAGE_PIXELS / 1e6:.0f} Mpx")
     return int(width), int(height)
 
 
@@ -105,6 +116,9 @@ class Camera:
             raise ValueError("camera R must be a rotation matrix (orthonormal, det +1)")
         if K[0, 0] <= 0 or K[1, 1] <= 0 or abs(K[2, 2] - 1) > 1e-9 or np.any(K[2, :2] != 0):
             raise ValueError(f"camera K must be [[fx,s,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0, got {K.tolist()}")
+        if np.linalg.cond(K) > 1e12:  # rays need K^-1
+            raise ValueError(f"camera K is numerically singular (condition number "
+                             f"{np.linalg.cond(K):.3g}), got {K.tolist()}")
         object.__setattr__(self, "width", w)
         object.__setattr__(self, "height", h)
         object.__setattr__(self, "K", _readonly(K))
@@ -177,8 +191,10 @@ class Camera:
 
     @classmethod
     def _from_angles(cls, K, w, h, height_m, pitch_deg, roll_deg, yaw_deg, x, z) -> Camera:
-        if not np.isfinite(height_m):
-            raise ValueError(f"height_m must be finite, got {height_m}")
+        for name, v in (("height_m", height_m), ("pitch_deg", pitch_deg), ("roll_deg", roll_deg),
+                        ("yaw_deg", yaw_deg), ("x", x), ("z", z)):
+            if not np.isfinite(v):
+                raise ValueError(f"{name} must be finite, got {v}")
         c2w = (
             rot_y(math.radians(yaw_deg))
             @ _BASE_C2W

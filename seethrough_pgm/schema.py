@@ -26,6 +26,10 @@ import numpy as np
 
 __all__ = [
     "SCHEMA_VERSION",
+    "MAX_SCENE_OBJECTS",
+    "MAX_COORD_M",
+    "MAX_SCALE",
+    "MAX_JSON_BYTES",
     "VISIBILITY_FLAGS",
     "SchemaError",
     "Pose",
@@ -53,6 +57,20 @@ SCHEMA_VERSION = 1
 #: Keypoint flags in annotations: visible (passes the depth test), occluded (inside the image
 #: but behind something), outside (projects outside the image or behind the camera).
 VISIBILITY_FLAGS = ("visible", "occluded", "outside")
+#: Most objects a scene may hold: the renderer's annotation pass is quadratic in the count
+#: (320x240: 100 objects 0.6 s, 256 about 2.5 s, 500 8 s, 1000 27 s).
+MAX_SCENE_OBJECTS = 256
+#: Largest floor coordinate (|x|, |z|, room bounds) and object size (dims, room height), metres.
+MAX_COORD_M = 1000.0
+#: Largest object scale ``s``.
+MAX_SCALE = 100.0
+#: Largest JSON document read (bytes): a scene at the object cap is well under 1 MB.
+MAX_JSON_BYTES = 64 * 1024 * 1024
+
+# File signatures of the image formats users pass where JSON belongs.
+_IMAGE_MAGIC = {b"\x89PNG": "a PNG image", b"\xff\xd8\xff": "a JPEG image", b"GIF8": "a GIF image",
+                b"BM": "a BMP image", b"II*\x00": "a TIFF image", b"MM\x00*": "a TIFF image",
+                b"RIFF": "a RIFF (WebP) file", b"PK\x03\x04": "a zip archive"}
 
 
 class SchemaError(ValueError):
@@ -60,6 +78,18 @@ class SchemaError(ValueError):
 
 
 # ------------------------------------------------------------------ field readers
+def _finite(v: Any) -> bool:
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an integer beyond float range
+        return False
+
+
+def _short(v: Any) -> str:
+    r = repr(v)
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
 def _get(d: dict, key: str, where: str) -> Any:
     if not isinstance(d, dict):
         raise SchemaError(f"{where}: expected an object, got {type(d).__name__}")
@@ -69,17 +99,19 @@ def _get(d: dict, key: str, where: str) -> Any:
 
 
 def read_float(d: dict, key: str, where: str, minimum: float | None = None,
-               positive: bool = False, default: Any = ...) -> float:
-    """Read a finite number ``d[key]``; errors name ``where.key``."""
+               positive: bool = False, default: Any = ..., absmax: float | None = None) -> float:
+    """Read a finite number ``d[key]`` (``|v| <= absmax`` where given); errors name ``where.key``."""
     if default is not ... and isinstance(d, dict) and key not in d:
         return default
     v = _get(d, key, where)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise SchemaError(f"{where}.{key}: expected a finite number, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not _finite(v):
+        raise SchemaError(f"{where}.{key}: expected a finite number, got {_short(v)}")
     if positive and v <= 0:
         raise SchemaError(f"{where}.{key}: must be > 0, got {v!r}")
     if minimum is not None and v < minimum:
         raise SchemaError(f"{where}.{key}: must be >= {minimum}, got {v!r}")
+    if absmax is not None and abs(v) > absmax:
+        raise SchemaError(f"{where}.{key}: must lie in [-{absmax:g}, {absmax:g}], got {v!r}")
     return float(v)
 
 
@@ -89,8 +121,9 @@ def read_int(d: dict, key: str, where: str, minimum: int | None = None,
     if default is not ... and isinstance(d, dict) and key not in d:
         return default
     v = _get(d, key, where)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v).is_integer():
-        raise SchemaError(f"{where}.{key}: expected an integer, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not _finite(v) \
+            or not float(v).is_integer():
+        raise SchemaError(f"{where}.{key}: expected an integer, got {_short(v)}")
     if minimum is not None and v < minimum:
         raise SchemaError(f"{where}.{key}: must be >= {minimum}, got {v!r}")
     return int(v)
@@ -114,7 +147,7 @@ def read_array(d: dict, key: str, where: str, shape: tuple, allow_nan: bool = Fa
     v = _get(d, key, where)
     try:
         a = np.asarray(v, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise SchemaError(f"{where}.{key}: expected a numeric array of shape {shape}") from None
     if v is None:
         a = np.asarray([], float)
@@ -159,10 +192,10 @@ class Pose:
     def from_dict(cls, d: Any, where: str = "pose") -> Pose:
         """Validate and build from a dict; :class:`SchemaError` names the field under ``where``."""
         return cls(
-            x=read_float(d, "x", where),
-            z=read_float(d, "z", where),
-            theta=read_float(d, "theta", where),
-            s=read_float(d, "s", where, positive=True, default=1.0),
+            x=read_float(d, "x", where, absmax=MAX_COORD_M),
+            z=read_float(d, "z", where, absmax=MAX_COORD_M),
+            theta=read_float(d, "theta", where, absmax=1e6),
+            s=read_float(d, "s", where, positive=True, default=1.0, absmax=MAX_SCALE),
         )
 
     def as_array(self) -> np.ndarray:
@@ -188,8 +221,8 @@ class Room:
     @classmethod
     def from_dict(cls, d: Any, where: str = "room") -> Room:
         """Validate and build from a dict; :class:`SchemaError` names the field under ``where``."""
-        r = cls(*(read_float(d, k, where) for k in ("x_min", "x_max", "z_min", "z_max")),
-                height=read_float(d, "height", where, positive=True, default=2.8))
+        r = cls(*(read_float(d, k, where, absmax=MAX_COORD_M) for k in ("x_min", "x_max", "z_min", "z_max")),
+                height=read_float(d, "height", where, positive=True, default=2.8, absmax=MAX_COORD_M))
         if r.x_max <= r.x_min:
             raise SchemaError(f"{where}.x_max: must exceed x_min ({r.x_min}), got {r.x_max}")
         if r.z_max <= r.z_min:
@@ -242,8 +275,9 @@ class SceneObject:
         """Validate and build from a dict; :class:`SchemaError` names the field under ``where``."""
         c = read_str(d, "class", where)
         dims = read_array(d, "dims", where, (3,))
-        if np.any(dims <= 0):
-            raise SchemaError(f"{where}.dims: entries must be > 0, got {dims.tolist()}")
+        if np.any(dims <= 0) or np.any(dims > MAX_COORD_M):
+            raise SchemaError(f"{where}.dims: entries must lie in (0, {MAX_COORD_M:g}] m, "
+                              f"got {dims.tolist()}")
         score = None
         if need_score or (isinstance(d, dict) and "score" in d):
             score = read_float(d, "score", where)
@@ -311,6 +345,9 @@ class Scene:
         objs = _get(d, "objects", where)
         if not isinstance(objs, list):
             raise SchemaError(f"{where}.objects: expected a list, got {type(objs).__name__}")
+        if len(objs) > MAX_SCENE_OBJECTS:
+            raise SchemaError(f"{where}.objects: {len(objs)} objects; at most {MAX_SCENE_OBJECTS} "
+                              "are accepted (rendering and inference cost grow with the square)")
         room = d.get("room")
         seed = d.get("seed")
         if seed is not None:
@@ -546,16 +583,37 @@ class Annotation:
 
 # ------------------------------------------------------------------ files
 def load_json(path: str | Path) -> Any:
-    """Read JSON, turning syntax errors into :class:`SchemaError` naming the file and line."""
+    """Read JSON, turning syntax errors into :class:`SchemaError` naming the file and line.
+
+    Files larger than :data:`MAX_JSON_BYTES`, binary files (an image where JSON belongs) and
+    documents nested too deeply for the parser are refused the same way.
+    """
     p = Path(path)
     try:
-        text = p.read_text()
+        if p.is_dir():
+            raise SchemaError(f"{p}: is a folder, not a JSON file")
+        size = p.stat().st_size
+        if size > MAX_JSON_BYTES:
+            raise SchemaError(f"{p}: {size / 2**20:.0f} MiB; JSON documents may be at most "
+                              f"{MAX_JSON_BYTES // 2**20} MiB")
+        raw = p.read_bytes()
     except OSError as exc:
-        raise SchemaError(f"{p}: cannot read ({exc.strerror})") from None
+        raise SchemaError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    kind = next((k for m, k in _IMAGE_MAGIC.items() if raw.startswith(m)), None)
+    if kind is not None:
+        raise SchemaError(f"{p}: is {kind}, not a JSON document")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SchemaError(f"{p}: not a JSON text file (byte {exc.start} is not UTF-8)") from None
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
         raise SchemaError(f"{p}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    except RecursionError:
+        raise SchemaError(f"{p}: JSON nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer literal beyond Python's digit limit
+        raise SchemaError(f"{p}: invalid JSON ({exc})") from None
 
 
 def save_json(obj: Any, path: str | Path) -> None:

@@ -32,12 +32,14 @@ from PIL import Image
 
 from seethrough_pgm.camera import Camera
 from seethrough_pgm.geometry import object_to_world
-from seethrough_pgm.schema import Annotation, ObjectAnnotation, Scene
+from seethrough_pgm.schema import MAX_SCENE_OBJECTS, Annotation, ObjectAnnotation, Scene
 from seethrough_pgm.synth.models import PART_NAMES, ObjectModel, model_from_id
 from seethrough_pgm.synth.occlusion import box_corners, occlusion_bin, occlusion_of_boxes
 
 __all__ = [
     "NEAR",
+    "MAX_RENDER_PIXELS",
+    "MAX_FRAGMENTS",
     "KEYPOINT_RADIUS",
     "DEPTH_TOL",
     "DEPTH_TOL_REL",
@@ -56,6 +58,11 @@ KEYPOINT_RADIUS = 1
 #: Depth tolerance of the keypoint visibility test: DEPTH_TOL + DEPTH_TOL_REL * depth.
 DEPTH_TOL = 0.03
 DEPTH_TOL_REL = 0.01
+#: Largest render (4K UHD): memory is about 250 bytes per pixel (2560x1920: 1.2 GB).
+MAX_RENDER_PIXELS = 3840 * 2160
+#: Most (triangle, pixel) fragments, and triangle row spans, one render may expand into
+#: (about 100 bytes each); objects close to the camera or scaled up cover many pixels.
+MAX_FRAGMENTS = 20_000_000
 
 
 # ---------------------------------------------------------------- rasteriser
@@ -118,6 +125,7 @@ def rasterize(uv: np.ndarray, z: np.ndarray, width: int, height: int):
     Az, Bz, Cz = A0 * d0 + A1 * d1, B0 * d0 + B1 * d1, C0 * d0 + C1 * d1 + iz[:, 2]
     # Row spans.
     nrow = bh[idx]
+    _check_fragments(int(nrow.sum()), "triangle row spans", W, H)
     rt = np.repeat(np.arange(len(idx)), nrow)
     rv = (np.repeat(i0[idx], nrow) + np.arange(len(rt)) - np.repeat(np.cumsum(nrow) - nrow, nrow))
     rhs = -(B[rt] * rv[:, None] + C[rt])  # A u >= rhs
@@ -132,6 +140,7 @@ def rasterize(uv: np.ndarray, z: np.ndarray, width: int, height: int):
     ju1 = np.minimum(np.floor(hi + 1e-6), j1[idx][rt])
     cnt = np.where(flat_bad, 0, ju1 - ju0 + 1).clip(0).astype(np.int64)
     total = int(cnt.sum())
+    _check_fragments(total, "fragments", W, H)
     if total == 0:
         return zbuf.reshape(H, W), tbuf.reshape(H, W), empty, empty
     ft = np.repeat(rt, cnt)
@@ -150,6 +159,12 @@ def rasterize(uv: np.ndarray, z: np.ndarray, width: int, height: int):
     # Ties at equal depth: the larger triangle index wins, deterministically.
     np.maximum.at(tbuf, pix[win], ftri[win].astype(np.int32))
     return zbuf.reshape(H, W), tbuf.reshape(H, W), pix, ftri
+
+
+def _check_fragments(n: int, what: str, W: int, H: int) -> None:
+    if n > MAX_FRAGMENTS:
+        raise ValueError(f"the scene expands into {n:,} {what} at {W}x{H}; at most "
+                         f"{MAX_FRAGMENTS:,} (render smaller, or with fewer or farther objects)")
 
 
 # ---------------------------------------------------------------- appearance
@@ -558,12 +573,23 @@ def render_scene(scene: Scene, camera: Camera, rng: np.random.Generator | int | 
     Returns
     -------
     RenderResult
+
+    Raises
+    ------
+    ValueError
+        Beyond :data:`MAX_RENDER_PIXELS`, :data:`seethrough_pgm.schema.MAX_SCENE_OBJECTS` or
+        :data:`MAX_FRAGMENTS`, before the expensive work.
     """
     t0 = time.perf_counter()
     rng = np.random.default_rng(0 if rng is None else rng)
     if size is not None:
         camera = camera.resized(*size)
     W, H = camera.width, camera.height
+    if W * H > MAX_RENDER_PIXELS:
+        raise ValueError(f"render size {W}x{H} is {W * H / 1e6:.1f} Mpx; at most "
+                         f"{MAX_RENDER_PIXELS / 1e6:.1f} Mpx (3840x2160)")
+    if len(scene.objects) > MAX_SCENE_OBJECTS:
+        raise ValueError(f"the scene has {len(scene.objects)} objects; at most {MAX_SCENE_OBJECTS}")
     look = _Look.sample(rng, randomize)
     models, V, F, tri_obj, tri_part = _gather(scene)
     timings = {}
@@ -694,9 +720,9 @@ def _annotate(scene, camera, models, instance, depth, V, F, tri_obj, fpix, ftri,
     # Pixels each object covers when rendered alone (inside the image).
     alone = np.zeros(N, np.int64)
     if len(fpix):
-        cover = np.zeros((N, H * W), bool)
-        cover[tri_obj[sel[ftri]], fpix] = True
-        alone = cover.sum(1)
+        # distinct (object, pixel) pairs; an [N, H*W] mask would cost N bytes per pixel
+        key = np.unique(tri_obj[sel[ftri]].astype(np.int64) * (H * W) + fpix)
+        alone = np.bincount(key // (H * W), minlength=N)
     visible_px = np.bincount(instance.ravel(), minlength=N + 1)[1:]
     # Amodal boxes from the projected vertices in front of the camera, per object at once.
     owner_v = np.repeat(np.arange(N), [len(m.vertices) for m in models])
