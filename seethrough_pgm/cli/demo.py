@@ -32,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"scene seed (default {DEMO_SEED}, the built-in scene)")
     parser.add_argument("--family", default=DEMO_FAMILY,
                         help=f"layout family (default {DEMO_FAMILY})")
-    parser.add_argument("--solver", metavar="NAME", help="MAP solver (default cpsat)")
+    parser.add_argument("--solver", metavar="NAME", help="MAP solver (default: the config's, hybrid)")
     parser.add_argument("--weights", metavar="FILE", help="keypoint detector weights (default: shipped)")
 
 

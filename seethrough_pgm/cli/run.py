@@ -42,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: estimated from the image, else 15)")
     parser.add_argument("--height-m", type=float, default=1.8, help="eye height in metres (default 1.8)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--solver", metavar="NAME", help="MAP solver (default: the config's, cpsat)")
+    parser.add_argument("--solver", metavar="NAME", help="MAP solver (default: the config's, hybrid: exact, deterministic)")
     parser.add_argument("--no-pairwise", action="store_true", help="ablation: no scene prior")
     parser.add_argument("--iterations", type=int, metavar="K", help="maximum selection rounds (1: ablation)")
     parser.add_argument("--config", metavar="FILE", help="inference config JSON (InferenceConfig)")
