@@ -62,6 +62,7 @@ __all__ = [
     "CandidateBlock",
     "InferenceResult",
     "PairDensity",
+    "RoundGraph",
     "build_graph",
     "clip_unit",
     "infer",
@@ -394,7 +395,10 @@ class InferenceResult:
         Round (1-based) that selected each object.
     stats : list of dict
         Per round: candidates, selected, pairwise factors, exclusions, clipping counts,
-        solver status, energy, bound, times.
+        solver status, stop reason, energy, bound, times.
+    graphs : list of RoundGraph
+        With ``infer(..., keep_graphs=True)``: the factor graph each round solved and which
+        candidate each variable is; else empty.
     """
 
     classes: tuple[str, ...]
@@ -403,21 +407,54 @@ class InferenceResult:
     energies: list
     iteration: list
     stats: list = field(default_factory=list)
+    graphs: list = field(default_factory=list)
 
     def count(self) -> int:
         return int(sum(len(b) for b in self.selected))
 
 
-def _drop_overlapping(remaining: dict, fixed: Sequence[CandidateBlock], config) -> None:
+@dataclass(frozen=True)
+class RoundGraph:
+    """The selection problem of one round.
+
+    Attributes
+    ----------
+    iteration : int
+        Round, 1-based.
+    graph : factors.FactorGraph
+        Binary variables, one per candidate (1: selected); what the solver minimised.
+    classes : tuple of str
+        Class of each variable.
+    candidate_ids : int array [n]
+        Each variable's row in the ``candidates`` block of its class passed to :func:`infer`.
+    """
+
+    iteration: int
+    graph: Any
+    classes: tuple
+    candidate_ids: np.ndarray
+
+    def sidecar(self) -> dict:
+        """JSON-ready description of the variables (round, class and candidate id of each)."""
+        return {"iteration": int(self.iteration), "variables": len(self.candidate_ids),
+                "classes": list(self.classes),
+                "candidate_ids": [int(i) for i in self.candidate_ids]}
+
+
+def _drop_overlapping(remaining: dict, fixed: Sequence[CandidateBlock], config,
+                      ids: dict | None = None) -> None:
     """Remove candidates whose box overlaps a fixed object's (same class, or any class with
-    ``exclusion_cross_class``), in place."""
+    ``exclusion_cross_class``), in place (``ids``, the rows' candidate ids, alike)."""
     for c, b in remaining.items():
         fc = [f for f in fixed if (f.cls == c or config.exclusion_cross_class) and len(f)]
         if not fc or not len(b):
             continue
         boxes = np.concatenate([f.boxes for f in fc])
         ov = overlap_fraction(b.boxes, boxes) > config.exclusion_overlap
-        remaining[c] = b.take(np.flatnonzero(~ov.any(1)))
+        keep = np.flatnonzero(~ov.any(1))
+        remaining[c] = b.take(keep)
+        if ids is not None:
+            ids[c] = ids[c][keep]
 
 
 RefitFn = Callable[[CandidateBlock, Sequence[CandidateBlock]], CandidateBlock]
@@ -445,6 +482,7 @@ def infer(
     config: InferenceConfig | None = None,
     sigma: float | Mapping[str, float] = 4.0,
     refit: RefitFn | Mapping[str, RefitFn] | None = None,
+    keep_graphs: bool = False,
 ) -> InferenceResult:
     """Select objects among candidates, round after round (see the module docstring).
 
@@ -461,6 +499,8 @@ def infer(
     refit : callable or mapping class -> callable, optional
         ``refit(unselected_block, fixed_blocks) -> block``: re-fit with the max-mixture prior
         against the fixed objects (same rows, new parameters). None: no refit.
+    keep_graphs : bool
+        Keep each round's factor graph in :attr:`InferenceResult.graphs`.
 
     Returns
     -------
@@ -474,11 +514,15 @@ def infer(
     classes = tuple(candidates)
     sig = {c: float(sigma[c] if isinstance(sigma, Mapping) else sigma) for c in classes}
     remaining = {c: candidates[c] for c in classes}
+    ids = {c: np.arange(len(candidates[c])) for c in classes}
     if config.max_candidates:
         for c in classes:
             b = remaining[c]
             if len(b) > config.max_candidates:
-                remaining[c] = b.take(np.argsort(b.losses, kind="stable")[: config.max_candidates])
+                keep = np.argsort(b.losses, kind="stable")[: config.max_candidates]
+                remaining[c] = b.take(keep)
+                ids[c] = ids[c][keep]
+    graphs = []
     sel_blocks: dict[str, list] = {c: [] for c in classes}
     sel_scores: dict[str, list] = {c: [] for c in classes}
     sel_en: dict[str, list] = {c: [] for c in classes}
@@ -489,14 +533,14 @@ def infer(
         fixed = [CandidateBlock.concat(sel_blocks[c]) for c in classes if sel_blocks[c]]
         if it > 1:
             # drop candidates that overlap a fixed object (exclusion with a fixed 1)
-            _drop_overlapping(remaining, fixed, config)
+            _drop_overlapping(remaining, fixed, config, ids)
             if config.pairwise and config.refit and refit is not None and fixed:
                 for c in classes:
                     fn = refit.get(c) if isinstance(refit, Mapping) else refit
                     if fn is not None and len(remaining[c]):
                         remaining[c] = fn(remaining[c], fixed)
                 # a refit may move a candidate onto a fixed object
-                _drop_overlapping(remaining, fixed, config)
+                _drop_overlapping(remaining, fixed, config, ids)
         t_refit = time.perf_counter() - t0
         blocks = [remaining[c] for c in classes]
         un, ra, ncl = [], [], 0
@@ -510,6 +554,10 @@ def infer(
                                   unary_clipped=ncl)
         t2 = time.perf_counter()
         n = graph.n_variables
+        if keep_graphs:
+            graphs.append(RoundGraph(
+                it, graph, tuple(c for c, b in zip(classes, blocks, strict=True) for _ in range(len(b))),
+                np.concatenate([ids[c] for c in classes]).astype(np.int64) if classes else np.zeros(0, np.int64)))
         fallback = False
         if n:
             params = dict(config.solver_params)
@@ -541,6 +589,7 @@ def infer(
                 sel_it[c].append(np.full(len(idx), it))
                 new += len(idx)
             remaining[c] = blocks[bi].take(np.flatnonzero(~lab))
+            ids[c] = ids[c][~lab]
         stats.append({
             "iteration": it, "candidates": n, "selected": new,
             "pairwise_factors": info.n_pairwise, "exclusions": info.n_exclusions,
@@ -568,5 +617,5 @@ def infer(
         scores=[cat(sel_scores[c], np.zeros(0)) for c in classes],
         energies=[cat(sel_en[c], np.zeros(0)) for c in classes],
         iteration=[cat(sel_it[c], np.zeros(0, int)) for c in classes],
-        stats=stats,
+        stats=stats, graphs=graphs,
     )

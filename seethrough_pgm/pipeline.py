@@ -238,7 +238,8 @@ class SeeThrough:
         """Stage 4-5: inference over the candidates of :meth:`propose`, and the mockup.
 
         ``config`` overrides the pipeline's inference config for this call (ablations on the
-        same candidates).
+        same candidates). With ``return_details`` the details' ``result.graphs`` hold each
+        round's factor graph (:class:`seethrough_pgm.inference.RoundGraph`).
         """
         from seethrough_pgm.candidates import Candidates, refine_candidates
 
@@ -267,7 +268,8 @@ class SeeThrough:
         t = time.perf_counter()
         sig = {n: self._sigma(hms[n]) for n in hms}
         res = infer(blocks, hms, camera, self.priors, cfg, sigma=sig,
-                    refit={o.name: make_refit(o) for o in self.object_classes})
+                    refit={o.name: make_refit(o) for o in self.object_classes},
+                    keep_graphs=return_details)
         tm["inference"] = time.perf_counter() - t
         t = time.perf_counter()
         mockup = self._mockup(res, camera, cfg, {n: len(c) for n, c in cands.items()})

@@ -266,3 +266,20 @@ def test_worse_than_empty_labeling_is_never_kept():
         assert st["energy"] == 0.0 and st["status"] == "FEASIBLE"
     finally:
         solvers.base._REGISTRY.pop("test_all_on", None)
+
+
+def test_round_graphs_are_what_the_solver_minimised():
+    cands, hm = _weak_scene()
+    cfg = InferenceConfig(solver="bruteforce", solver_params={}, iterations=3, pair_neutral=0.02)
+    prior = {("chair", "chair"): GaussPrior()}
+    r = infer({"chair": cands}, {"chair": hm}, CAM, prior, cfg, sigma=SIGMA, keep_graphs=True)
+    assert [g.iteration for g in r.graphs] == [s["iteration"] for s in r.stats]
+    g0 = r.graphs[0]
+    assert g0.candidate_ids.tolist() == [0, 1, 2] and g0.classes == ("chair",) * 3
+    sel = np.zeros(3, int)
+    sel[[int(i) for i in range(3) if np.any(np.all(np.isclose(cands.poses[i], r.selected[0].poses[r.iteration[0] == 1]), 1))]] = 1
+    assert float(g0.graph.compile().energy(sel)) == pytest.approx(r.stats[0]["energy"])
+    if len(r.graphs) > 1:  # later rounds hold only the unselected candidates
+        assert set(r.graphs[1].candidate_ids.tolist()).isdisjoint(np.flatnonzero(sel).tolist())
+    assert g0.sidecar()["candidate_ids"] == [0, 1, 2]
+    assert not infer({"chair": cands}, {"chair": hm}, CAM, prior, cfg, sigma=SIGMA).graphs
