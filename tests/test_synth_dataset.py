@@ -111,3 +111,64 @@ def test_layouts_only(tmp_path):
                  "--quiet"]) == 0
     scenes = load_scene_database(tmp_path / "scenes.jsonl")
     assert len(scenes) == 25 and HELD_OUT_FAMILY not in {s.layout for s in scenes}
+
+
+def _interrupted(monkeypatch, after: int):
+    """Make ``sample_image`` die (as a kill would) on its call number ``after + 1``."""
+    real = dataset.sample_image
+    calls = {"n": 0}
+
+    def dying(*a, **k):
+        calls["n"] += 1
+        if calls["n"] > after:
+            raise KeyboardInterrupt("killed")
+        return real(*a, **k)
+
+    monkeypatch.setattr(dataset, "sample_image", dying)
+    return real
+
+
+def test_resume_after_interruption_gives_the_same_bytes(tmp_path, monkeypatch):
+    ref = tmp_path / "ref"
+    write_dataset(ref, 5, seed=4, size=(96, 72), split="test", progress=False)
+    out = tmp_path / "out"
+    real = _interrupted(monkeypatch, 3)
+    with pytest.raises(KeyboardInterrupt):
+        write_dataset(out, 5, seed=4, size=(96, 72), split="test", progress=False)
+    assert not (out / "manifest.json").exists() and (out / dataset.JOURNAL).is_file()
+    # as a kill mid-image leaves it: a torn journal line and an unrecorded image
+    jn = out / dataset.JOURNAL
+    jn.write_text(jn.read_text() + '{"annotation": "annotations/000')
+    n_done = len(jn.read_text().splitlines()) - 2
+    (out / "images" / f"{n_done:05d}.png").write_bytes(b"half a png")
+    (out / "images" / ".00009.png.tmp-x.png").write_bytes(b"temp")
+    monkeypatch.setattr(dataset, "sample_image", real)
+    m = write_dataset(out, 5, seed=4, size=(96, 72), split="test", progress=False)
+    assert m["n"] == 5 and not jn.exists()
+    assert _digest(out) == _digest(ref)
+
+
+def test_other_arguments_replace_what_synth_wrote(tmp_path, capsys):
+    out = tmp_path / "d"
+    assert main(["synth", "--n", "6", "--seed", "1", "--size", "96x72", "--out", str(out), "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["synth", "--n", "2", "--seed", "1", "--size", "96x72", "--out", str(out), "--quiet"]) == 0
+    assert "replacing the dataset written there before (n=6" in capsys.readouterr().out
+    ref = tmp_path / "ref"
+    write_dataset(ref, 2, seed=1, size=(96, 72), progress=False)
+    assert _digest(out) == _digest(ref)
+    assert len(list((out / "images").iterdir())) == 2
+    # same arguments again: complete already, nothing rewritten
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
+    write_dataset(out, 2, seed=1, size=(96, 72), progress=False)
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_folder_with_foreign_dataset_files_is_refused(tmp_path, capsys):
+    out = tmp_path / "d"
+    (out / "images").mkdir(parents=True)
+    (out / "images" / "00000.png").write_bytes(b"someone else's")
+    assert main(["synth", "--n", "1", "--size", "96x72", "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no manifest" in err
+    assert (out / "images" / "00000.png").read_bytes() == b"someone else's"

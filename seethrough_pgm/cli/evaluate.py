@@ -7,13 +7,17 @@ Example::
 
 Writes ``REPORT_DIR/metrics.json``, ``table.md``, ``measures.png``, ``occlusion.png``,
 ``thresholds.png`` and ``gallery.png``; per-image results are cached under
-``REPORT_DIR/cache/<method>/`` (or ``--cache DIR``) and a rerun resumes where it stopped.
-``--report-only`` scores what is cached without running anything.
+``REPORT_DIR/cache/<method>/<key>/`` (or ``--cache DIR``; the key hashes the dataset's content
+and the method's configuration) and a rerun resumes where it stopped, retrying failed images.
+``--report-only`` scores what is cached without running anything. Failed images are reported
+(stderr, ``metrics.json``) and left out of the scores; the exit code is 1 while any remain.
+``--scheduler ADDRESS`` runs the images on a Dask cluster, with the same cache.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -48,6 +52,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gallery", type=int, default=6, metavar="N", help="gallery images (0: none)")
     parser.add_argument("--tau-j", type=float, default=0.25, help="IoU3D threshold (default 0.25)")
     parser.add_argument("--tau-theta", type=float, default=30.0, help="angle threshold, degrees (default 30)")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="Dask distributed scheduler (e.g. tcp://host:8786): one task per "
+                             "image on its workers, same cache and report (needs the "
+                             "'distributed' extra)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -75,8 +83,15 @@ def run(args: argparse.Namespace) -> int:
     data = Path(args.data)
     try:
         load_items(data, 1)
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, ValueError) as exc:
         raise CLIError(f"--data: {exc}") from None
+    if args.scheduler is not None and not args.report_only:
+        from seethrough_pgm.evaluation.distributed import check_scheduler
+
+        try:
+            check_scheduler(args.scheduler)
+        except (ImportError, ValueError) as exc:
+            raise CLIError(f"--scheduler: {exc}") from None
     config = config_arg(args.config)
     out = out_folder_arg(args.out)
     cache = Path(args.cache) if args.cache else out
@@ -95,6 +110,12 @@ def run(args: argparse.Namespace) -> int:
         study = Study(data, cache, methods, detector=detector, config=config, baseline_weights=bw)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
+    if args.minutes is not None and not args.minutes > 0:
+        raise CLIError(f"--minutes: must be > 0, got {args.minutes}")
+    try:
+        dirs = study.dirs  # hashes the dataset; a baseline factory is loaded here
+    except (ValueError, FileNotFoundError) as exc:
+        raise CLIError(str(exc)) from None
     if not args.report_only:
         import torch
 
@@ -102,23 +123,35 @@ def run(args: argparse.Namespace) -> int:
         deadline = time.time() + 60 * args.minutes if args.minutes else None
         try:
             status = study.run(limit=args.limit, order_seed=args.order_seed,
-                               progress=not args.quiet, deadline=deadline, shard=shard)
-        except (ValueError, FileNotFoundError) as exc:
+                               progress=not args.quiet, deadline=deadline, shard=shard,
+                               scheduler=args.scheduler)
+        except (ValueError, FileNotFoundError, ImportError) as exc:
             raise CLIError(str(exc)) from None
         print("cached: " + ", ".join(f"{m} {s['done']} ok / {s['failed']} failed" for m, s in status.items()))
+    else:
+        status = study.status()
+    failing = [(m, stem, err) for m, s in status.items() for stem, err in s["errors"].items()]
     from seethrough_pgm.evaluation.report import write_report
 
     try:
         doc = write_report(data, cache, out, methods, gallery=args.gallery, tau_j=args.tau_j,
-                           tau_theta_deg=args.tau_theta, progress=not args.quiet,
+                           tau_theta_deg=args.tau_theta, progress=not args.quiet, dirs=dirs,
                            info={"detector": study.detector_name,
                                  "config": study.config.to_dict(), "code": _code_version(),
                                  "baseline_weights": {k: str(v) for k, v in study.baseline_weights.items()}})
     except ValueError as exc:
-        raise CLIError(str(exc)) from None
-    line = ", ".join(f"{m} {doc['overall'][m]['locang']['f1']:.3f}" for m in methods
-                     if doc["overall"][m]["locang"]["f1"] is not None)
-    print(f"{doc['info']['n_images']} images; LocAng F1: {line}; report in {out}")
+        if not failing:
+            raise CLIError(str(exc)) from None
+        doc = None
+    if doc is not None:
+        line = ", ".join(f"{m} {doc['overall'][m]['locang']['f1']:.3f}" for m in methods
+                         if doc["overall"][m]["locang"]["f1"] is not None)
+        print(f"{doc['info']['n_images']} images; LocAng F1: {line}; report in {out}")
+    if failing:
+        m, stem, err = failing[0]
+        print(f"seethrough evaluate: {len(failing)} image result(s) failed and are left out of "
+              f"the scores (first: {m} on {stem}: {err}); rerun to retry them", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -5,6 +5,10 @@ Examples::
     seethrough synth --n 1000 --seed 0 --out data/train --split train
     seethrough synth --n 300 --seed 0 --out data/test --split test       # stratified, all families
     seethrough synth --n 20000 --seed 0 --out data/layouts --layouts-only  # pair-prior database
+
+Crash-safe: a killed run, started again with the same arguments, resumes and gives the same
+bytes; started with other arguments it replaces the dataset an earlier synth wrote there (see
+``seethrough_pgm.synth.dataset``).
 """
 
 from __future__ import annotations
@@ -76,9 +80,12 @@ def run(args: argparse.Namespace) -> int:
     size = parse_size(args.size)
     from seethrough_pgm.synth.dataset import write_dataset
 
-    m = write_dataset(out, args.n, seed=args.seed, size=size, families=fams, split=args.split,
-                      stratify=False if args.no_stratify else None, bin_quota=args.bin_quota,
-                      randomize=not args.plain, progress=not args.quiet)
+    try:
+        m = write_dataset(out, args.n, seed=args.seed, size=size, families=fams, split=args.split,
+                          stratify=False if args.no_stratify else None, bin_quota=args.bin_quota,
+                          randomize=not args.plain, progress=not args.quiet, log=print)
+    except FileExistsError as exc:
+        raise CLIError(f"--out: {exc}") from None
     print(f"wrote {m['n']} images to {out} (chairs per occlusion bin: {m['chairs_per_bin']}; "
           f"{m['candidates_rendered']} rendered)")
     return 0

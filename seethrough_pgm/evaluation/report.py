@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from seethrough_pgm.atomic import atomic_path, write_text
 from seethrough_pgm.evaluation.measures import MEASURES
 from seethrough_pgm.evaluation.metrics import TAU_J, TAU_THETA_DEG
 
@@ -168,18 +169,23 @@ def markdown(summary: dict, info: dict) -> str:
          "for precision, ground truth as source for recall). Chairs only.", ""]
     L += ["## All chairs", "",
           "| method | IoU3D P | IoU3D R | IoU2D P | IoU2D R | IoU2D F1 | Loc P | Loc R | Loc F1 | "
-          "LocAng P | LocAng R | LocAng F1 (95% CI) | AngDiff P (deg) | results | GT | s/img |",
-          "|---|" + "---|" * 15]
+          "LocAng P | LocAng R | LocAng F1 (95% CI) | AngDiff P (deg) | results | GT | "
+          "s/img mean | s/img median | unproven rounds |",
+          "|---|" + "---|" * 17]
     for m in ms:
         s = summary["overall"][m]
         ci = summary["ci95_locang_f1"][m]["all"]
         t = info.get("seconds", {}).get(m)
+        tmed = info.get("seconds_median", {}).get(m)
+        ur = info.get("unproven_rounds", {}).get(m)
+        ur = f"{ur['unproven']} / {ur['rounds']}" if ur else "–"
         L.append(f"| {m} | {_f(s['iou3d']['precision'])} | {_f(s['iou3d']['recall'])} | "
                  f"{_f(s['iou2d']['precision'])} | {_f(s['iou2d']['recall'])} | {_f(s['iou2d']['f1'])} | "
                  f"{_f(s['loc']['precision'])} | {_f(s['loc']['recall'])} | {_f(s['loc']['f1'])} | "
                  f"{_f(s['locang']['precision'])} | {_f(s['locang']['recall'])} | "
                  f"**{_f(s['locang']['f1'])}** ({_f(ci[0], 2)}-{_f(ci[1], 2)}) | "
-                 f"{_f(s['angdiff']['precision'], 1)} | {s['n_result']} | {s['n_truth']} | {_f(t, 2)} |")
+                 f"{_f(s['angdiff']['precision'], 1)} | {s['n_result']} | {s['n_truth']} | {_f(t, 2)} | "
+                 f"{_f(tmed, 2)} | {ur} |")
     L += ["", "## LocAng by occlusion bin (P / R / F1; 95% CI of F1)", "",
           "| method | " + " | ".join(BINS) + " |", "|---|" + "---|" * len(BINS)]
     for m in ms:
@@ -192,8 +198,9 @@ def markdown(summary: dict, info: dict) -> str:
         L.append(f"| {m} | " + " | ".join(cells) + " |")
     n_gt = {b: summary["by_bin"][ms[0]][b]["n_truth"] for b in BINS} if ms else {}
     L += ["", "Ground-truth chairs per bin: " + ", ".join(f"{b} {n}" for b, n in n_gt.items()), ""]
+    held = info.get("held_out_family")
     L += ["## By arrangement family (LocAng P / R / F1)", "",
-          "| method | in-family | held-out family |", "|---|---|---|"]
+          f"| method | in-family | held-out family{f' ({held})' if held else ''} |", "|---|---|---|"]
     for m in ms:
         cells = []
         for f in FAMILIES:
@@ -215,9 +222,12 @@ def markdown(summary: dict, info: dict) -> str:
         if c["holds"] is not None and c.get("significant") is False:
             h += " (not significant)"
         L.append(f"| {c['claim']} | {h} | {c['evidence']} |")
+    L += ["", "s/img: seconds per image (mean and median over the scored images). Unproven "
+          "rounds: selection rounds whose solver status is neither OPTIMAL nor EMPTY, of all "
+          "rounds."]
     fails = info.get("failed", {})
     if any(fails.values()):
-        L += ["", "Failed images (scored as empty results): " +
+        L += ["", "Failed images (left out of every score; a rerun retries them): " +
               ", ".join(f"{m} {len(v)}" for m, v in fails.items() if v)]
     return "\n".join(L) + "\n"
 
@@ -232,10 +242,14 @@ def _plt():
 
 
 def _save(plt, fig, path: Path, dpi: int = 110) -> Path:
-    """Lay out, write and close a figure (closing keeps long studies from piling up figures)."""
+    """Lay out, write (atomically) and close a figure (closing keeps long studies from piling
+    up figures)."""
     fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=dpi)
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -305,7 +319,7 @@ def plot_thresholds(summary: dict, path: Path) -> Path:
 
 
 def plot_gallery(data: str | Path, study_out: str | Path, stems: Sequence[str],
-                 methods: Sequence[str], path: Path) -> Path:
+                 methods: Sequence[str], path: Path, dirs: dict | None = None) -> Path:
     """One row per image: the image with every method's projected 3D boxes, then one top view per
     method (its objects coloured, the ground truth in grey)."""
     from matplotlib.patches import Polygon
@@ -337,7 +351,7 @@ def plot_gallery(data: str | Path, study_out: str | Path, stems: Sequence[str],
         ax.set_title(f"{s} {ann.scene.layout}: {counts}", fontsize=6)
         mks = {}
         for m in methods:
-            p = study_out / "cache" / m / f"{s}.json"
+            p = (Path(dirs[m]) if dirs else study_out / "cache" / m) / f"{s}.json"
             mks[m] = SceneMockup.load(p) if p.is_file() else None
         for m, mk in mks.items():
             if m != methods[0] or mk is None or not len(mk):  # the image shows the first method
@@ -397,24 +411,26 @@ def gallery_stems(tables: dict, stems: Sequence[str], n: int = 6, seed: int = 0)
 def write_report(data: str | Path, study_out: str | Path, report_dir: str | Path,
                  methods: Sequence[str], info: dict | None = None, gallery: int = 6,
                  tau_j: float = TAU_J, tau_theta_deg: float = TAU_THETA_DEG,
-                 progress: bool = False) -> dict:
+                 progress: bool = False, dirs: dict | None = None) -> dict:
     """Score the study's cache and write the report (see the module docstring); returns
-    the ``metrics.json`` content."""
+    the ``metrics.json`` content. ``dirs``: method -> cache folder (``Study.dirs``; default:
+    the one under ``study_out`` made on this dataset). Every file is written atomically."""
     from seethrough_pgm.evaluation.study import _family, evaluate_study
 
     report_dir = Path(report_dir)
     report_dir.mkdir(parents=True, exist_ok=True)
-    ev = evaluate_study(data, study_out, methods, progress=progress)
+    ev = evaluate_study(data, study_out, methods, progress=progress, dirs=dirs)
     if not ev["stems"]:
         raise ValueError(f"{study_out}: no image has a result of every method {list(methods)}")
     summary = summarise(ev["tables"], tau_j, tau_theta_deg)
     summary["claims"] = check_claims(summary, ev["tables"])
-    fam = {f: sum((_family(lay) == f)
+    held = ev["held_out_family"]
+    fam = {f: sum((_family(lay, held) == f)
                   for lay in ev["layouts"].values()) for f in FAMILIES}
     info = dict(info or {})
     recs = {}
     for m in methods:
-        rp = Path(study_out) / "cache" / m / "method.json"
+        rp = Path(ev["dirs"][m]) / "method.json"
         if rp.is_file():
             recs[m] = json.loads(rp.read_text())
     if recs.get("seethrough", {}).get("config"):
@@ -423,16 +439,21 @@ def write_report(data: str | Path, study_out: str | Path, report_dir: str | Path
         info["detector"] = recs["seethrough"].get("detector", info.get("detector"))
     info.update({"cache_records": recs, "data": str(data), "n_images": len(ev["stems"]), "tau_j": tau_j,
                  "tau_theta_deg": tau_theta_deg, "images_per_family": fam,
+                 "held_out_family": held,
                  "seconds": {m: float(np.nanmean(v)) if v else None for m, v in ev["seconds"].items()},
+                 "seconds_median": {m: float(np.nanmedian(v)) if v else None
+                                    for m, v in ev["seconds"].items()},
+                 "unproven_rounds": ev["rounds"],
                  "failed": {m: v for m, v in ev["failed"].items()},
+                 "errors": ev["errors"],
                  "stale_left_out": {m: len(v) for m, v in ev["stale"].items()}})
     doc = {"schema": "seethrough.evaluation", "version": 1, "info": info, **summary}
-    (report_dir / "metrics.json").write_text(json.dumps(_clean(doc), indent=1) + "\n")
-    (report_dir / "table.md").write_text(markdown(summary, info))
+    write_text(report_dir / "metrics.json", json.dumps(_clean(doc), indent=1) + "\n")
+    write_text(report_dir / "table.md", markdown(summary, info))
     plot_measures(summary, report_dir / "measures.png")
     plot_occlusion(summary, report_dir / "occlusion.png")
     plot_thresholds(summary, report_dir / "thresholds.png")
     if gallery:
         plot_gallery(data, study_out, gallery_stems(ev["tables"], ev["stems"], gallery), methods,
-                     report_dir / "gallery.png")
+                     report_dir / "gallery.png", dirs=ev["dirs"])
     return doc

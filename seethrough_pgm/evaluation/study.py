@@ -13,21 +13,26 @@ variant's recorded time includes the shared stages, as a user running it alone w
 
 Cache layout under ``OUT``::
 
-    cache/<method>/method.json   data folder (and detector, config of the SeeThrough variants),
-                                 checked on resume
-    cache/<method>/<stem>.json   the method's SceneMockup of image <stem> (seethrough.mockup)
-    cache/<method>/<stem>.error  the one-line error where the method failed on that image
+    cache/<method>/<key>/method.json   what the results depend on: the dataset's content key
+                                       (its manifest's sha256, or the files' where there is no
+                                       manifest) and the method's full configuration
+    cache/<method>/<key>/<stem>.json   the method's SceneMockup of image <stem> (seethrough.mockup)
+    cache/<method>/<key>/<stem>.error  the one-line error where the method failed on that image
 
-A result is written under a temporary name and renamed, so an interrupted run leaves no partial
-file; a rerun skips every (method, image) already cached. Images are visited in a fixed
+``<key>`` is a hash of ``method.json``, so a regenerated dataset or another configuration gets a
+fresh folder and never reuses old predictions. A result is written atomically; a rerun skips
+every (method, image) with a result and retries every failed one; failed images are reported
+and left out of the scores (never scored as "no detections"). Images are visited in a fixed
 pseudo-random order (``order_seed``), so a run stopped early is a random sample of the split,
 not its first images.
+
+A dataset with a ``manifest.json`` must agree with it (the annotation files it lists, and no
+others); one that does not, or whose ``seethrough synth`` run has not finished, is refused.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -36,13 +41,18 @@ from typing import Any
 
 import numpy as np
 
+from seethrough_pgm.atomic import write_json, write_text
+
 __all__ = [
     "BASELINES",
     "METHODS",
     "SEETHROUGH_VARIANTS",
     "Study",
     "StudyItem",
+    "check_dataset",
+    "dataset_key",
     "evaluate_study",
+    "held_out_family",
     "load_items",
 ]
 
@@ -91,6 +101,7 @@ def load_items(data: str | Path, limit: int | None = None, order_seed: int | Non
     anns = sorted(ann_dir.glob("*.json"))
     if not anns:
         raise FileNotFoundError(f"{ann_dir}: no annotation files")
+    check_dataset(root, anns)
     items = []
     for a in anns:
         img = root / "images" / (a.stem + ".png")
@@ -107,10 +118,94 @@ def load_items(data: str | Path, limit: int | None = None, order_seed: int | Non
     return items
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+def _manifest(root: Path) -> dict | None:
+    mf = root / "manifest.json"
+    if not mf.is_file():
+        return None
+    try:
+        d = json.loads(mf.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{mf}: not a readable manifest ({exc})") from None
+    if not isinstance(d, dict) or not isinstance(d.get("files"), list):
+        raise ValueError(f"{mf}: not a dataset manifest (no 'files' list)")
+    return d
+
+
+def check_dataset(data: str | Path, anns: Sequence[Path] | None = None) -> dict | None:
+    """Refuse a dataset folder that disagrees with its manifest; returns the manifest (None
+    where there is none).
+
+    Raises
+    ------
+    ValueError
+        Where a ``seethrough synth`` run into the folder has not finished (its journal is
+        there), or the annotation files differ from those the manifest lists (naming the first
+        difference), or a listed image is missing.
+    """
+    from seethrough_pgm.synth.dataset import JOURNAL
+
+    root = Path(data)
+    if (root / JOURNAL).is_file():
+        raise ValueError(f"{root}: a `seethrough synth` run into this folder has not finished "
+                         f"({JOURNAL} is there); rerun the same synth command to complete it")
+    man = _manifest(root)
+    if man is None:
+        return None
+    anns = sorted((root / "annotations").glob("*.json")) if anns is None else anns
+    listed = {Path(str(f.get("annotation", ""))).name for f in man["files"] if isinstance(f, dict)}
+    present = {a.name for a in anns}
+    if listed != present:
+        extra, missing = sorted(present - listed), sorted(listed - present)
+        what = (f"annotations/{extra[0]} is not in it" if extra
+                else f"its annotations/{missing[0]} is missing")
+        raise ValueError(f"{root}: the folder disagrees with its manifest.json (manifest lists "
+                         f"{len(listed)} images, annotations/ holds {len(present)}; {what})")
+    for f in man["files"]:
+        img = root / str(f.get("image", ""))
+        if not img.is_file():
+            raise ValueError(f"{root}: the folder disagrees with its manifest.json ({img} is missing)")
+    return man
+
+
+def dataset_key(data: str | Path) -> dict:
+    """What a dataset's results depend on: ``{"manifest": sha256}`` of its manifest, or
+    ``{"files": sha256}`` over the names and bytes of its annotations and images where there is
+    no manifest; plus the held-out family the manifest names (None without one)."""
+    import hashlib
+
+    root = Path(data)
+    man = check_dataset(root)
+    if man is not None:
+        return {"manifest": hashlib.sha256((root / "manifest.json").read_bytes()).hexdigest(),
+                "held_out_family": man.get("held_out_family")}
+    h = hashlib.sha256()
+    for sub, pat in (("annotations", "*.json"), ("images", "*.png")):
+        for f in sorted((root / sub).glob(pat)):
+            h.update(f"{sub}/{f.name}\0".encode())
+            h.update(hashlib.sha256(f.read_bytes()).digest())
+    return {"files": h.hexdigest(), "held_out_family": None}
+
+
+def held_out_family(data: str | Path) -> str:
+    """The held-out layout family of a dataset: its manifest's ``held_out_family``; the
+    package's :data:`~seethrough_pgm.synth.scenes.HELD_OUT_FAMILY` for a manifest without one
+    (or no manifest)."""
+    man = _manifest(Path(data))
+    fam = man.get("held_out_family") if man else None
+    if not fam:
+        from seethrough_pgm.synth.scenes import HELD_OUT_FAMILY
+
+        fam = HELD_OUT_FAMILY
+    return str(fam)
+
+
+def _plain_params(obj) -> dict:
+    """A method object's scalar settings (its full configuration where it has no
+    ``get_params``): public attributes that are numbers, strings or booleans."""
+    if hasattr(obj, "get_params"):
+        return json.loads(json.dumps(obj.get_params(), default=str, sort_keys=True))
+    return {k: v for k, v in sorted(vars(obj).items())
+            if not k.startswith("_") and isinstance(v, (bool, int, float, str))}
 
 
 class Study:
@@ -183,44 +278,86 @@ class Study:
             self.baseline_weights[k] = Path(v)
         self._pipeline = None
         self._baselines: dict[str, Any] = {}
+        self._data_key: dict | None = None
+        self._keys: dict[str, str] = {}
+
+    def spec(self) -> dict:
+        """The constructor's arguments (what a Dask worker rebuilds this study from)."""
+        return {"data": self.data, "out": self.out, "methods": self.methods,
+                "detector": self._detector, "config": self.config,
+                "method_factory": self._factory, "baseline_weights": dict(self.baseline_weights)}
 
     # ------------------------------------------------------------------ record
     def record(self, method: str) -> dict:
-        """What a method's cache depends on: the data folder and, for the SeeThrough variants,
-        the keypoint detector and the base config."""
-        rec = {"schema": "seethrough.study", "version": 1, "method": method,
-               "data": str(self.data.resolve())}
+        """What a method's results depend on: the dataset's content (:func:`dataset_key`) and the
+        method's full configuration (the SeeThrough variants: keypoint detector and inference
+        config; the baselines: their weights' sha256 and settings)."""
+        if self._data_key is None:
+            self._data_key = dataset_key(self.data)
+        rec = {"schema": "seethrough.study", "version": 2, "method": method,
+               "dataset": self._data_key, "data": str(self.data.resolve())}
         if method in SEETHROUGH_VARIANTS:
             rec["detector"] = self.detector_name
             rec["config"] = self.config.replace(**SEETHROUGH_VARIANTS[method]).to_dict()
         elif method in self.baseline_weights:
             w = self.baseline_weights[method]
-            rec["weights"] = f"{w} sha256 {_sha(w)}"
+            rec["weights"] = f"{w} sha256 {_sha(w)}" + "".join(
+                f", {q.name} sha256 {_sha(q)}" for q in _companions(method, w))
+        elif self._factory is None:
+            rec["weights"] = _shipped_weights(method)
+        else:  # a caller's method object: its type and settings
+            obj = self._baseline(method)
+            rec["method_object"] = {"type": f"{type(obj).__module__}.{type(obj).__qualname__}",
+                                    "params": _plain_params(obj)}
         return rec
 
+    def key(self, method: str) -> str:
+        """The cache folder name of ``method``: a hash of its record (without the data path,
+        so a moved dataset keeps its cache)."""
+        import hashlib
+
+        if method not in self._keys:
+            rec = {k: v for k, v in self.record(method).items() if k != "data"}
+            self._keys[method] = hashlib.sha256(
+                json.dumps(rec, sort_keys=True, default=str).encode()).hexdigest()[:16]
+        return self._keys[method]
+
+    def method_dir(self, method: str) -> Path:
+        """``OUT/cache/<method>/<key>``: the results of this method on this dataset."""
+        return self.out / "cache" / method / self.key(method)
+
+    @property
+    def dirs(self) -> dict[str, Path]:
+        """method -> its cache folder (what :func:`evaluate_study` and the report read)."""
+        return {m: self.method_dir(m) for m in self.methods}
+
     def _check_record(self) -> None:
-        """Refuse a cache made with other inputs (``cache/<method>/method.json``), else write it."""
+        """Write each method's record into its cache folder (once)."""
         for m in self.methods:
-            path = self.out / "cache" / m / "method.json"
-            rec = self.record(m)
-            if path.is_file():
-                old = json.loads(path.read_text())
-                for key in ("data", "detector", "config", "weights"):
-                    if old.get(key) != rec.get(key):
-                        raise ValueError(f"{path}: the cache of {m!r} was made with another {key} "
-                                         f"({old.get(key)!r}); use a new output folder")
-            else:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                _write_atomic(path, json.dumps(rec, indent=1, sort_keys=True) + "\n")
+            path = self.method_dir(m) / "method.json"
+            if not path.is_file():
+                write_json(path, self.record(m), sort_keys=True)
 
     def cache_path(self, method: str, stem: str) -> Path:
-        return self.out / "cache" / method / f"{stem}.json"
+        return self.method_dir(method) / f"{stem}.json"
 
     def done(self, method: str, stem: str) -> bool:
-        p = self.cache_path(method, stem)
-        return p.is_file() or p.with_suffix(".error").is_file()
+        """A result is cached (a recorded failure is not done: it is retried)."""
+        return self.cache_path(method, stem).is_file()
+
+    def failed(self, method: str, stem: str) -> bool:
+        return not self.done(method, stem) and self.cache_path(method, stem).with_suffix(".error").is_file()
 
     # ------------------------------------------------------------------ methods
+    def prepare(self) -> None:
+        """Load every method now (weights, banks), so a bad file is refused before any image
+        is run; raises ValueError / FileNotFoundError naming it."""
+        if any(m in SEETHROUGH_VARIANTS for m in self.methods):
+            self._seethrough()
+        for m in self.methods:
+            if m in BASELINES:
+                self._baseline(m)
+
     def _seethrough(self):
         if self._pipeline is None:
             from seethrough_pgm.pipeline import SeeThrough
@@ -271,15 +408,21 @@ class Study:
         return st.detector.heatmaps(image)
 
     def run_item(self, item: StudyItem) -> dict[str, float]:
-        """Run every method not yet cached on one image; returns method -> seconds."""
+        """Run every method without a result on one image (failed ones again); returns
+        method -> seconds of those that succeeded. Failures are recorded as ``<stem>.error``."""
         from seethrough_pgm.keypoints.detector import load_image
         from seethrough_pgm.schema import load_annotation
 
         todo = [m for m in self.methods if not self.done(m, item.stem)]
         if not todo:
             return {}
-        image = load_image(item.image)
-        ann = load_annotation(item.annotation)
+        try:
+            image = load_image(item.image)
+            ann = load_annotation(item.annotation)
+        except Exception as exc:  # noqa: BLE001 - a bad image is this image's failure
+            for m in todo:
+                self._save_error(m, item.stem, exc)
+            return {}
         cam = ann.camera
         secs: dict[str, float] = {}
         variants = [m for m in todo if m in SEETHROUGH_VARIANTS]
@@ -316,6 +459,7 @@ class Study:
         return secs
 
     def _save(self, method: str, item: StudyItem, mockup, seconds: float) -> None:
+        import contextlib
         from dataclasses import replace
 
         inf = dict(mockup.inference)
@@ -323,31 +467,44 @@ class Study:
                         "detector": self.detector_name}
         mk = replace(mockup, inference=inf, image=str(item.image.name))
         p = self.cache_path(method, item.stem)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        _write_atomic(p, json.dumps(mk.to_dict(), indent=1, sort_keys=True, allow_nan=False,
-                                    default=_json_default) + "\n")
+        write_text(p, json.dumps(mk.to_dict(), indent=1, sort_keys=True, allow_nan=False,
+                                 default=_json_default) + "\n")
+        with contextlib.suppress(FileNotFoundError):  # an earlier failure, now retried
+            p.with_suffix(".error").unlink()
 
     def _save_error(self, method: str, stem: str, exc: BaseException) -> None:
         p = self.cache_path(method, stem).with_suffix(".error")
-        p.parent.mkdir(parents=True, exist_ok=True)
-        _write_atomic(p, f"{type(exc).__name__}: {exc}".splitlines()[0] + "\n")
+        line = f"{type(exc).__name__}: {exc}".splitlines()[0] if str(exc) else type(exc).__name__
+        write_text(p, line + "\n")
+
+    def items(self, limit: int | None = None, order_seed: int | None = 0) -> list[StudyItem]:
+        return load_items(self.data, limit, order_seed)
 
     def run(self, limit: int | None = None, order_seed: int | None = 0, progress: bool = True,
-            deadline: float | None = None, shard: tuple[int, int] = (0, 1)) -> dict:
-        """Run over the folder (resuming); returns counts of done / failed per method.
+            deadline: float | None = None, shard: tuple[int, int] = (0, 1),
+            scheduler: str | None = None) -> dict:
+        """Run over the folder (resuming, retrying failures); returns per method the images
+        ``done``, ``failed`` and the ``errors`` (stem -> line) of those still failing.
 
         ``deadline``: a ``time.time()`` after which no new image is started. ``shard = (i, n)``:
         only every n-th image from the i-th on (of the ordered list), so n processes can share
-        one cache (each result file is written atomically).
+        one cache (each result file is written atomically). ``scheduler``: a Dask distributed
+        address; the images then run on its workers (one task per image, same cache).
         """
         from tqdm import tqdm
 
         i, n = shard
         if not (n >= 1 and 0 <= i < n):
             raise ValueError(f"shard must be (i, n) with 0 <= i < n, got {shard}")
+        items = self.items(limit, order_seed)
+        self.prepare()
         self._check_record()
-        items = load_items(self.data, limit, order_seed)
         mine = items[i::n]
+        if scheduler is not None:
+            from seethrough_pgm.evaluation.distributed import run_study
+
+            run_study(self, mine, scheduler, progress=progress, deadline=deadline)
+            return self.status(items)
         bar = tqdm(mine, desc="evaluate", unit="img", disable=not progress)
         for it in bar:
             if deadline is not None and time.time() > deadline:
@@ -359,14 +516,37 @@ class Study:
         return self.status(items)
 
     def status(self, items: Sequence[StudyItem] | None = None) -> dict:
-        """Per method: images cached (``done``) and failed (``failed``)."""
+        """Per method: images with a result (``done``), failing (``failed``), and the failing
+        images' errors (``errors``: stem -> the recorded line)."""
         items = load_items(self.data, None, None) if items is None else items
         out = {}
         for m in self.methods:
-            ok = sum(self.cache_path(m, it.stem).is_file() for it in items)
-            bad = sum(self.cache_path(m, it.stem).with_suffix(".error").is_file() for it in items)
-            out[m] = {"done": ok, "failed": bad}
+            ok = sum(self.done(m, it.stem) for it in items)
+            errs = {it.stem: self.cache_path(m, it.stem).with_suffix(".error").read_text().strip()
+                    for it in items if self.failed(m, it.stem)}
+            out[m] = {"done": ok, "failed": len(errs), "errors": errs}
         return out
+
+
+def _companions(method: str, path: Path) -> list[Path]:
+    """Files a baseline's weights file brings along (read by its loader)."""
+    out = [path.with_suffix(".json")]
+    if method == "exemplar":
+        v = path.with_name("exemplar_views.npz")
+        out += [v, v.with_suffix(".json")]
+    return [q for q in out if q.is_file() and q != path]
+
+
+def _shipped_weights(method: str) -> str:
+    """``shipped sha256 ...`` of a baseline's shipped files."""
+    if method == "detector":
+        from seethrough_pgm.baselines.detector import DEFAULT_WEIGHTS as w
+    else:
+        from seethrough_pgm.baselines.exemplar import DEFAULT_BANK as w
+    if not Path(w).is_file():
+        return "shipped (missing)"
+    return f"shipped sha256 {_sha(Path(w))}" + "".join(
+        f", {q.name} sha256 {_sha(q)}" for q in _companions(method, Path(w)))
 
 
 def _sha(path: Path) -> str:
@@ -389,25 +569,65 @@ def _default_config(cls):
     return loader() if loader is not None else cls()
 
 
-def _family(layout: str) -> str:
-    from seethrough_pgm.synth.scenes import HELD_OUT_FAMILY
+def _family(layout: str, held_out: str | None = None) -> str:
+    """``"held_out"`` for the dataset's held-out family (default: the package's), else
+    ``"in_family"``."""
+    if held_out is None:
+        from seethrough_pgm.synth.scenes import HELD_OUT_FAMILY as held_out
+    return "held_out" if layout == held_out else "in_family"
 
-    return "held_out" if layout == HELD_OUT_FAMILY else "in_family"
+
+def cache_dirs(data: str | Path, out: str | Path, methods: Sequence[str]) -> dict[str, Path]:
+    """method -> the cache folder under ``out`` made on this dataset (by its content key).
+
+    Raises ValueError where one method has several (made with different configurations): pass
+    ``Study.dirs`` to say which."""
+    key = dataset_key(data)
+    dirs = {}
+    for m in methods:
+        found = []
+        for rp in sorted((Path(out) / "cache" / m).glob("*/method.json")):
+            try:
+                rec = json.loads(rp.read_text())
+            except (OSError, json.JSONDecodeError):
+                continue
+            if rec.get("dataset") == key:
+                found.append(rp.parent)
+        if len(found) > 1:
+            raise ValueError(f"{Path(out) / 'cache' / m}: {len(found)} caches of {m!r} for this "
+                             "dataset (other configurations); choose one with the same options "
+                             "as the run that made it")
+        dirs[m] = found[0] if found else Path(out) / "cache" / m / "none"
+    return dirs
+
+
+def unproven_rounds(mockup) -> tuple[int, int]:
+    """``(rounds, unproven)`` of a mockup: selection rounds recorded in
+    ``inference["rounds"]`` and those whose ``status`` is neither OPTIMAL nor EMPTY."""
+    rounds = mockup.inference.get("rounds") or []
+    rounds = [r for r in rounds if isinstance(r, dict) and "status" in r]
+    return len(rounds), sum(str(r["status"]) not in ("OPTIMAL", "EMPTY") for r in rounds)
 
 
 def evaluate_study(data: str | Path, out: str | Path, methods: Sequence[str],
                    classes: Sequence[str] = ("chair",), common: bool = True,
-                   progress: bool = False) -> dict:
+                   progress: bool = False, dirs: dict[str, Path] | None = None) -> dict:
     """Score the cached results: one :class:`~seethrough_pgm.evaluation.measures.ObjectTable`
-    per method, over the images every method has a result for (``common=True``; a failed image
-    counts as a result with no objects) or each method's own images.
+    per method, over the images every method has a result for (``common=True``) or each
+    method's own images. A failed image is not a result: it is listed, never scored as empty.
+
+    ``dirs``: method -> cache folder (``Study.dirs``); default: the one under ``out`` made on
+    this dataset (:func:`cache_dirs`).
 
     Returns
     -------
     dict with ``tables`` (method -> ObjectTable), ``stems`` (the image stems, table image index
-    = position), ``seconds`` (method -> per-image seconds), ``failed`` (method -> stems that
-    raised), ``layouts`` (stem -> layout family), ``stale`` (method -> stems whose result was
-    made with another config than the cache's record: left out).
+    = position), ``seconds`` (method -> per-image seconds), ``failed`` (method -> stems whose
+    run failed and have no result), ``errors`` (method -> stem -> error line), ``layouts``
+    (stem -> layout family), ``stale`` (method -> stems whose result was made with another
+    config than the cache's record: left out), ``rounds`` (method -> ``{"rounds", "unproven",
+    "images"}``: selection rounds and those that ended unproven, over the scored images) and
+    ``held_out_family``.
     """
     from tqdm import tqdm
 
@@ -420,21 +640,26 @@ def evaluate_study(data: str | Path, out: str | Path, methods: Sequence[str],
 
     out = Path(out)
     items = sorted(load_items(data, None, None), key=lambda it: it.stem)
+    dirs = cache_dirs(data, out, methods) if dirs is None else dict(dirs)
+    held = held_out_family(data)
     have = {}
     stale: dict[str, list] = {m: [] for m in methods}
+    failed: dict[str, list] = {m: [] for m in methods}
+    errors: dict[str, dict] = {m: {} for m in methods}
     for m in methods:
-        rec_path = out / "cache" / m / "method.json"
+        rec_path = dirs[m] / "method.json"
         want = json.loads(rec_path.read_text()).get("config") if rec_path.is_file() else None
         have[m] = set()
         for it in items:
-            p = out / "cache" / m / f"{it.stem}.json"
+            p = dirs[m] / f"{it.stem}.json"
             if p.is_file():
                 if want is not None and json.loads(p.read_text()).get("inference", {}).get("config") != want:
                     stale[m].append(it.stem)  # made with another config than the cache's record
                     continue
                 have[m].add(it.stem)
             elif p.with_suffix(".error").is_file():
-                have[m].add(it.stem)
+                failed[m].append(it.stem)
+                errors[m][it.stem] = p.with_suffix(".error").read_text().strip()
     if common:
         keep = set.intersection(*have.values()) if have else set()
         use = {m: keep for m in methods}
@@ -444,7 +669,7 @@ def evaluate_study(data: str | Path, out: str | Path, methods: Sequence[str],
     index = {s: i for i, s in enumerate(stems)}
     tables = {m: ObjectTable() for m in methods}
     seconds: dict[str, list] = {m: [] for m in methods}
-    failed: dict[str, list] = {m: [] for m in methods}
+    rounds = {m: {"rounds": 0, "unproven": 0, "images": 0} for m in methods}
     layouts = {}
     by_stem = {it.stem: it for it in items}
     for s in tqdm(stems, desc="score", unit="img", disable=not progress):
@@ -452,7 +677,7 @@ def evaluate_study(data: str | Path, out: str | Path, methods: Sequence[str],
         cam = ann.camera
         scene = ann.scene
         layouts[s] = scene.layout
-        fam = _family(scene.layout)
+        fam = _family(scene.layout, held)
         keep_idx = [a.index for a in ann.objects if scene.objects[a.index].cls in classes]
         bins_of = {a.index: a.occlusion_bin for a in ann.objects}
         gt = SceneObjects.from_scene(Scene(tuple(scene.objects[j] for j in keep_idx)))
@@ -463,18 +688,17 @@ def evaluate_study(data: str | Path, out: str | Path, methods: Sequence[str],
         for m in methods:
             if s not in use[m]:
                 continue
-            p = out / "cache" / m / f"{s}.json"
-            if p.is_file():
-                mk = SceneMockup.load(p)
-                res = mk.scene_objects()
-                res = res._keep(tuple(classes))
-                seconds[m].append(float(mk.inference.get("study", {}).get("seconds", np.nan)))
-            else:
-                failed[m].append(s)
-                res = SceneObjects(np.zeros((0, 7)), np.zeros(0), ())
+            mk = SceneMockup.load(dirs[m] / f"{s}.json")
+            res = mk.scene_objects()._keep(tuple(classes))
+            seconds[m].append(float(mk.inference.get("study", {}).get("seconds", np.nan)))
+            nr, nu = unproven_rounds(mk)
+            rounds[m]["rounds"] += nr
+            rounds[m]["unproven"] += nu
+            rounds[m]["images"] += bool(nu)
             own = occlusion_bins(occlusion_of_boxes(cam, box_corners_3d(res.boxes), corners)) \
                 if len(res) else []
             rows = object_rows(res, gt, cam, truth_orders=orders)
             tables[m].add_image(index[s], rows, res.classes, gt.classes, gt_bins, own, fam)
     return {"tables": tables, "stems": stems, "seconds": seconds, "failed": failed,
-            "layouts": layouts, "stale": stale}
+            "errors": errors, "layouts": layouts, "stale": stale, "rounds": rounds,
+            "held_out_family": held, "dirs": {m: str(d) for m, d in dirs.items()}}

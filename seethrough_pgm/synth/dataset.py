@@ -6,7 +6,15 @@ A dataset folder holds::
     annotations/NNNNN.json  seethrough.annotation v1 (scene, camera, keypoints, boxes, occlusion)
     depth/NNNNN.png         16-bit, millimetres (0 = nothing hit)
     masks/NNNNN.png         16-bit object ids: i + 1 for scene.objects[i], 0 for the room
-    manifest.json           files, seeds, generator version, families, occlusion counts
+    manifest.json           files, seeds, generator version, families, the held-out family,
+                            occlusion counts; written last, when every image is in place
+
+Writing is crash-safe: every file is renamed into place whole, and ``.synth-journal.jsonl``
+records each finished image; a run killed midway and started again with the same arguments
+resumes there and gives the same bytes as an uninterrupted run. Started with other arguments
+(``--n 5`` into a 20-image folder), it removes what an earlier ``seethrough synth`` wrote there
+(its manifest, journal and ``images|annotations|depth|masks/NNNNN.*`` files) and writes the new
+dataset; a folder holding such files without a manifest or journal is refused.
 
 Image ``i`` of a dataset with seed ``S`` and split ``k`` is ``sample_image(image_seed(S, k, i))``;
 splits use disjoint image seeds (:func:`image_seed`) and their own model pools, so the test
@@ -20,8 +28,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import re
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +40,7 @@ from PIL import Image
 from tqdm import tqdm
 
 from seethrough_pgm import __version__
+from seethrough_pgm.atomic import atomic_path, write_text
 from seethrough_pgm.schema import Annotation, SchemaError, load_annotation
 from seethrough_pgm.synth.occlusion import BIN_EDGES, BINS
 from seethrough_pgm.synth.render import RenderResult, sample_image
@@ -44,6 +55,7 @@ from seethrough_pgm.synth.scenes import (
 
 __all__ = [
     "GENERATOR_VERSION",
+    "JOURNAL",
     "SPLITS",
     "image_seed",
     "write_result",
@@ -54,6 +66,10 @@ __all__ = [
 
 #: Bumped whenever the same seed would give different data.
 GENERATOR_VERSION = "synth-1"
+#: The progress record of an unfinished ``write_dataset`` (removed when the manifest is written).
+JOURNAL = ".synth-journal.jsonl"
+#: Sub-folders whose ``NNNNN.*`` files a dataset owns.
+_OWNED = ("images", "annotations", "depth", "masks")
 #: Split ids used in image seeds.
 SPLITS = {"none": 0, "train": 1, "val": 2, "test": 3}
 _SEED_STRIDE = 10_000_000
@@ -72,8 +88,9 @@ def image_seed(seed: int, split: str, i: int) -> int:
 
 def _png(arr: np.ndarray, path: Path) -> None:
     # PIL writes no timestamps: identical arrays give identical files.
-    # uint16 arrays become 16-bit greyscale PNGs ("I;16").
-    Image.fromarray(np.ascontiguousarray(arr)).save(path, optimize=False)
+    # uint16 arrays become 16-bit greyscale PNGs ("I;16"). Renamed into place whole.
+    with atomic_path(path) as tmp:
+        Image.fromarray(np.ascontiguousarray(arr)).save(tmp, format="PNG", optimize=False)
 
 
 def write_result(res: RenderResult, out: str | Path, stem: str) -> dict[str, str]:
@@ -94,7 +111,7 @@ def write_result(res: RenderResult, out: str | Path, stem: str) -> dict[str, str
     ann = res.annotation
     doc = Annotation(ann.scene, ann.camera, ann.objects, rel["image"], ann.seed,
                      {**ann.extras, "depth": rel["depth"], "mask": rel["mask"]}).to_dict()
-    (out / rel["annotation"]).write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
+    write_text(out / rel["annotation"], json.dumps(doc, indent=1, sort_keys=True) + "\n")
     return rel
 
 
@@ -105,8 +122,10 @@ def _bin_counts(res: RenderResult, cls: str = "chair") -> Counter:
 def write_dataset(out: str | Path, n: int, seed: int = 0, size: tuple[int, int] = (320, 240),
                   families: Sequence[str] | None = None, split: str = "none",
                   stratify: bool | None = None, bin_quota: int | None = None,
-                  randomize: bool = True, progress: bool = True) -> dict[str, Any]:
-    """Write ``n`` annotated images to ``out`` and return the manifest.
+                  randomize: bool = True, progress: bool = True,
+                  log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Write ``n`` annotated images to ``out`` and return the manifest (resuming an unfinished
+    run with the same arguments; see the module docstring for what a rerun does).
 
     Parameters
     ----------
@@ -125,7 +144,16 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, size: tuple[int, int] 
         Chairs wanted per bin when stratifying (default ``2 * n``).
     randomize : bool
         Domain randomisation of appearance.
+    log : callable, optional
+        Told (one line) when an earlier dataset in ``out`` is replaced.
+
+    Raises
+    ------
+    FileExistsError
+        Where ``out`` holds dataset-named files that no ``seethrough synth`` manifest or journal
+        accounts for.
     """
+    log = log or (lambda line: None)
     if n < 0:
         raise ValueError(f"n must be >= 0, got {n}")
     if split not in SPLITS:
@@ -142,32 +170,49 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, size: tuple[int, int] 
     quota = 2 * n if bin_quota is None else int(bin_quota)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    params = {"generator_version": GENERATOR_VERSION, "seed": int(seed), "split": split, "n": n,
+              "size": list(size), "families": list(families), "stratified": bool(stratify),
+              "bin_quota": quota if stratify else None, "randomize": bool(randomize)}
+    done = _prepare_folder(out, params, log)
+    if isinstance(done, dict):  # already complete with these arguments
+        return done
     pool = ModelPool(seed=4 * int(seed) + SPLITS[split])
     counts: Counter = Counter()
-    files = []
     layouts: Counter = Counter()
+    files = []
     cand = 0
+    for e in done:  # resumed: the journal's images, in order
+        cand = int(e.pop("_cand"))
+        files.append(e)
+        counts.update({b: e[f"chairs_{b}"] for b in BINS})
+        layouts[e["layout"]] += 1
     max_cand = 6 * n + 20
-    bar = tqdm(total=n, desc=f"synth {split}", unit="img", disable=not progress)
-    while len(files) < n:
-        if cand >= _SEED_STRIDE:
-            raise RuntimeError("ran out of image seeds")
-        s = image_seed(seed, split, cand)
-        cand += 1
-        res = sample_image(s, size=size, families=families, pool=pool, randomize=randomize)
-        if stratify and cand <= max_cand:
+    bar = tqdm(total=n, initial=len(files), desc=f"synth {split}", unit="img", disable=not progress)
+    with open(out / JOURNAL, "a") as journal:
+        while len(files) < n:
+            if cand >= _SEED_STRIDE:
+                raise RuntimeError("ran out of image seeds")
+            s = image_seed(seed, split, cand)
+            cand += 1
+            res = sample_image(s, size=size, families=families, pool=pool, randomize=randomize)
+            if stratify and cand <= max_cand:
+                c = _bin_counts(res)
+                short = [b for b in BINS if counts[b] < quota]
+                if short and not any(c[b] > 0 for b in short):
+                    continue
+            stem = f"{len(files):05d}"
+            rel = write_result(res, out, stem)
             c = _bin_counts(res)
-            short = [b for b in BINS if counts[b] < quota]
-            if short and not any(c[b] > 0 for b in short):
-                continue
-        stem = f"{len(files):05d}"
-        rel = write_result(res, out, stem)
-        c = _bin_counts(res)
-        counts.update(c)
-        layouts[res.scene.layout] += 1
-        files.append({**rel, "seed": s, "layout": res.scene.layout,
-                      "chairs": int(sum(c.values())), **{f"chairs_{b}": int(c[b]) for b in BINS}})
-        bar.update(1)
+            counts.update(c)
+            layouts[res.scene.layout] += 1
+            entry = {**rel, "seed": s, "layout": res.scene.layout,
+                     "chairs": int(sum(c.values())), **{f"chairs_{b}": int(c[b]) for b in BINS}}
+            files.append(entry)
+            # the image's files are in place: record it (one line, flushed to disk)
+            journal.write(json.dumps({**entry, "_cand": cand}, sort_keys=True) + "\n")
+            journal.flush()
+            os.fsync(journal.fileno())
+            bar.update(1)
     bar.close()
     manifest = {
         "schema": "seethrough.dataset",
@@ -189,8 +234,109 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, size: tuple[int, int] 
         "randomize": bool(randomize),
         "files": files,
     }
-    (out / "manifest.json").write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    write_text(out / "manifest.json", json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    (out / JOURNAL).unlink()
     return manifest
+
+
+def _owned_files(out: Path) -> list[Path]:
+    """The files of ``out`` a dataset writes: ``<sub>/NNNNN.{png,json}`` and stale temporaries."""
+    found = []
+    for sub in _OWNED:
+        d = out / sub
+        if d.is_dir():
+            found += [f for f in d.iterdir() if f.is_file() and (
+                _STEM.fullmatch(f.name) or f.name.startswith(".") and ".tmp-" in f.name)]
+    return sorted(found)
+
+
+_STEM = re.compile(r"\d{5}\.(png|json)")
+
+
+def _read_journal(path: Path) -> tuple[dict | None, list[dict]]:
+    """``(header params, finished entries)``; a torn last line (a kill mid-write) is dropped."""
+    header, entries = None, []
+    with open(path) as fh:
+        for k, line in enumerate(fh):
+            try:
+                d = json.loads(line)
+            except json.JSONDecodeError:
+                break
+            if k == 0:
+                header = d.get("params") if isinstance(d, dict) else None
+                if header is None:
+                    break
+            elif isinstance(d, dict) and "_cand" in d:
+                entries.append(d)
+            else:
+                break
+    return header, entries
+
+
+def _manifest_params(m: dict) -> dict:
+    return {k: m.get(k) for k in ("generator_version", "seed", "split", "n", "size", "families",
+                                  "stratified", "bin_quota", "randomize")}
+
+
+def _prepare_folder(out: Path, params: dict, log) -> dict | list[dict]:
+    """Get ``out`` ready for ``params``: the manifest where it is already complete, else the
+    journal entries to resume from (a fresh journal where there are none)."""
+    mf, jn = out / "manifest.json", out / JOURNAL
+    header, entries = _read_journal(jn) if jn.is_file() else (None, [])
+    old = None
+    if mf.is_file():
+        try:
+            old = json.loads(mf.read_text())
+        except (OSError, json.JSONDecodeError):
+            old = {}
+    if header is None and old is not None and not jn.is_file() and \
+            _manifest_params(old) == params and _complete(out, old):
+        return old
+    if header == params:
+        keep = []
+        for e in entries:  # an image counts once all its files are there
+            if not all((out / e[k]).is_file() for k in ("image", "annotation", "depth", "mask")):
+                break
+            keep.append(e)
+        entries = keep
+    else:
+        owned = _owned_files(out)
+        if owned and header is None and old is None:
+            raise FileExistsError(
+                f"{out}: holds dataset files ({owned[0].relative_to(out)}, ...) but no manifest "
+                f"or {JOURNAL} of `seethrough synth`; choose an empty folder or remove them")
+        if old is not None or header is not None:
+            what = f"n={old.get('n')}, seed={old.get('seed')}" if old else "an unfinished run"
+            log(f"{out}: replacing the dataset written there before ({what}; "
+                f"{sum(f.parent.name == 'images' for f in owned)} images)")
+        entries = []
+    # from here on the journal says what the folder is; then clear what it does not list
+    if header != params:
+        write_text(jn, json.dumps({"params": params}, sort_keys=True) + "\n")
+    else:
+        _rewrite_journal(jn, params, entries)
+    if mf.is_file():
+        mf.unlink()
+    listed = {str(out / e[k]) for e in entries for k in ("image", "annotation", "depth", "mask")}
+    for f in _owned_files(out):
+        if str(f) not in listed:
+            f.unlink()
+    return [dict(e) for e in entries]
+
+
+def _rewrite_journal(jn: Path, params: dict, entries: list[dict]) -> None:
+    """The journal without a torn tail (so appends start on a fresh line)."""
+    lines = [json.dumps({"params": params}, sort_keys=True)] + \
+        [json.dumps(e, sort_keys=True) for e in entries]
+    write_text(jn, "\n".join(lines) + "\n")
+
+
+def _complete(out: Path, man: dict) -> bool:
+    files = man.get("files") or []
+    return len(files) == man.get("n") and all(
+        (out / f[k]).is_file() for f in files for k in ("image", "annotation", "depth", "mask")) \
+        and {Path(f["annotation"]).name for f in files} == \
+        {a.name for a in (out / "annotations").glob("*.json")}
 
 
 def write_layouts(out: str | Path, n: int, seed: int = 0, families: Sequence[str] | None = None,
@@ -200,7 +346,8 @@ def write_layouts(out: str | Path, n: int, seed: int = 0, families: Sequence[str
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     scenes = scene_database(n, seed=seed, families=families, progress=progress)
-    save_scene_database(scenes, out / "scenes.jsonl")
+    with atomic_path(out / "scenes.jsonl") as tmp:
+        save_scene_database(scenes, tmp)
     digest = hashlib.sha256((out / "scenes.jsonl").read_bytes()).hexdigest()
     manifest = {
         "schema": "seethrough.scene_database",
@@ -215,7 +362,7 @@ def write_layouts(out: str | Path, n: int, seed: int = 0, families: Sequence[str
         "sha256": digest,
         "scenes_per_layout": dict(sorted(Counter(s.layout for s in scenes).items())),
     }
-    (out / "manifest.json").write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    write_text(out / "manifest.json", json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     return manifest
 
 
