@@ -155,10 +155,9 @@ class CameraEstimate:
 def _to_gray(image: Any) -> np.ndarray:
     """Float gray image in [0, 1] from an array (H, W) / (H, W, 3|4), a PIL image or a path."""
     if isinstance(image, (str, Path)):
-        from PIL import Image
+        from seethrough_pgm.images import read_image  # size caps, clear errors
 
-        with Image.open(image) as im:
-            image = np.asarray(im.convert("RGB"))
+        image = read_image(image)[0]
     elif not isinstance(image, np.ndarray):
         try:
             from PIL import Image
@@ -665,6 +664,8 @@ def estimate_camera(
     H, W = g.shape
     if not (np.isfinite(height_m)):
         raise ValueError(f"height_m must be finite, got {height_m}")
+    if not 0 < fov_deg < 180:  # NaN fails too
+        raise ValueError(f"fov_deg must lie in (0, 180), got {fov_deg}")
     lo, hi = fov_range_deg
     if not 0 < lo < hi < 180:
         raise ValueError(f"fov_range_deg must satisfy 0 < lo < hi < 180, got {fov_range_deg}")
@@ -852,10 +853,9 @@ def plot_estimate(image: Any, estimate: CameraEstimate, ax: Any = None, *,
 
         ax = Figure(figsize=(6.4, 4.8)).add_subplot()
     if isinstance(image, (str, Path)):
-        from PIL import Image
+        from seethrough_pgm.images import read_image
 
-        with Image.open(image) as im:
-            img = np.asarray(im.convert("RGB"))
+        img = read_image(image)[0]
     else:
         img = np.asarray(image)
     W, H = estimate.camera.width, estimate.camera.height

@@ -52,8 +52,10 @@ def _open(p: Path):
     """``Image.open`` with PIL's own bomb check folded into ours (it raises at 2x its cap)."""
     from PIL import Image, UnidentifiedImageError
 
+    if p.is_dir():
+        raise ImageError(f"{p}: is a folder, not an image file")
     if not p.is_file():
-        raise ImageError(f"{p}: no such image file")
+        raise ImageError(f"{p}: no such image (no such file)")
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)
@@ -61,9 +63,9 @@ def _open(p: Path):
     except Image.DecompressionBombError as exc:
         raise ImageError(f"{p}: refused as a decompression bomb ({exc})") from None
     except UnidentifiedImageError:
-        raise ImageError(f"{p}: not an image file (unrecognised format)") from None
+        raise ImageError(f"{p}: cannot read: not a readable image file (unrecognised format)") from None
     except Exception as exc:  # PIL's header parsers raise many types on malformed files
-        raise ImageError(f"{p}: not a readable image file ({type(exc).__name__}: {exc})") from None
+        raise ImageError(f"{p}: cannot read: not a readable image file ({type(exc).__name__}: {exc})") from None
 
 
 def _check_size(p: Path, size: tuple[int, int]) -> tuple[int, int]:
@@ -79,21 +81,27 @@ def _check_size(p: Path, size: tuple[int, int]) -> tuple[int, int]:
     return W, H
 
 
-def image_size(path: str | Path) -> tuple[int, int]:
+def _check_mode(p: Path, mode: str, colour: bool) -> None:
+    if colour and mode not in COLOUR_MODES:
+        raise ImageError(f"{p}: a {mode!r} (grey or non-colour) image; the detector needs RGB")
+
+
+def image_size(path: str | Path, colour: bool = True) -> tuple[int, int]:
     """``(width, height)`` of an image file from its header alone, checked against the caps.
+
+    ``colour=False`` accepts grey images too (camera estimation reads grey).
 
     Raises
     ------
     ImageError
-        Not a file, not an image, a grey or 16-bit image, or a size outside the caps.
+        Not a file, not an image, a grey image where colour is needed, or a size outside
+        the caps.
     """
     p = Path(path)
     im = _open(p)
     try:
-        size = _check_size(p, im.size)
-        if im.mode not in COLOUR_MODES:
-            raise ImageError(f"{p}: a {im.mode!r} (grey or non-colour) image; the detector needs RGB")
-        return size
+        _check_mode(p, im.mode, colour)
+        return _check_size(p, im.size)
     finally:
         im.close()
 
@@ -107,7 +115,8 @@ def working_size(size: tuple[int, int], max_side: int | None = WORKING_MAX_SIDE)
     return max(1, round(W / f)), max(1, round(H / f))
 
 
-def read_image(path: str | Path, max_side: int | None = None) -> tuple[np.ndarray, tuple[int, int]]:
+def read_image(path: str | Path, max_side: int | None = None,
+               colour: bool = True) -> tuple[np.ndarray, tuple[int, int]]:
     """Decode an image as RGB uint8, reduced so that its longer side is at most ``max_side``.
 
     Parameters
@@ -115,6 +124,8 @@ def read_image(path: str | Path, max_side: int | None = None) -> tuple[np.ndarra
     path : str or Path
     max_side : int, optional
         Longest side of the returned array (None: full size).
+    colour : bool
+        Refuse grey images (False: grey is converted to RGB).
 
     Returns
     -------
@@ -134,9 +145,8 @@ def read_image(path: str | Path, max_side: int | None = None) -> tuple[np.ndarra
     p = Path(path)
     im = _open(p)
     try:
+        _check_mode(p, im.mode, colour)
         W, H = _check_size(p, im.size)
-        if im.mode not in COLOUR_MODES:
-            raise ImageError(f"{p}: a {im.mode!r} (grey or non-colour) image; the detector needs RGB")
         w, h = working_size((W, H), max_side)
         try:
             box = None

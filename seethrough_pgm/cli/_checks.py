@@ -119,23 +119,23 @@ def camera_file(path: str, flag: str):
         raise CLIError(f"{flag}: {exc}") from None
 
 
-def check_image(path, flag: str = "IMAGE") -> tuple[int, int]:
+def check_image(path, flag: str = "IMAGE", colour: bool = True) -> tuple[int, int]:
     """``(width, height)`` of an image file from its header, checked against the caps."""
     from seethrough_pgm.images import ImageError, image_size
 
     try:
-        return image_size(path)
+        return image_size(path, colour=colour)
     except ImageError as exc:
         raise CLIError(f"{flag}: {exc}") from None
 
 
-def read_image(path, flag: str = "IMAGE", max_side: int | None = None):
+def read_image(path, flag: str = "IMAGE", max_side: int | None = None, colour: bool = True):
     """``(rgb uint8 array, original (W, H))`` of an image file; see :func:`seethrough_pgm.images.read_image`."""
     from seethrough_pgm.images import ImageError
     from seethrough_pgm.images import read_image as _read
 
     try:
-        return _read(path, max_side=max_side)
+        return _read(path, max_side=max_side, colour=colour)
     except ImageError as exc:
         raise CLIError(f"{flag}: {exc}") from None
 

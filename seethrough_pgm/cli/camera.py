@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from seethrough_pgm.cli import CLIError
+from seethrough_pgm.cli import CLIError, _checks
 
 NAME = "camera"
 HELP = "estimate the camera (focal, pitch, roll; eye height 1.8 m) of a photo from its vanishing points"
@@ -34,68 +34,57 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also draw the segments coloured by vanishing direction and the horizon")
 
 
-def _read_K(path: str):
-    import numpy as np
-
-    try:
-        K = np.loadtxt(path, dtype=float)
-    except OSError:
-        raise CLIError(f"--K: cannot read {path!r}") from None
-    except ValueError as exc:
-        raise CLIError(f"--K: {path!r} is not a numeric 3x3 matrix ({exc})") from None
-    if K.shape != (3, 3):
-        raise CLIError(f"--K: {path!r} must hold a 3x3 matrix, got shape {K.shape}")
-    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise CLIError(f"--K: {path!r} needs finite entries and positive focal lengths, got {K.tolist()}")
-    return K
-
-
 def run(args: argparse.Namespace) -> int:
     import warnings
 
-    import numpy as np
-    from PIL import Image, UnidentifiedImageError
-
+    from seethrough_pgm import images as _im
     from seethrough_pgm.camera_estimation import (
         CameraEstimationWarning,
         estimate_camera,
         plot_estimate,
     )
 
+    # Every argument and output path is checked before the image decodes.
     path = Path(args.image)
-    if not path.is_file():
-        raise CLIError(f"IMAGE: no such file {args.image!r}")
-    try:
-        with Image.open(path) as im:
-            img = np.asarray(im.convert("RGB"))
-    except (UnidentifiedImageError, OSError) as exc:
-        raise CLIError(f"IMAGE: cannot read {args.image!r} as an image ({exc})") from None
-    if not np.isfinite(args.height_m):
-        raise CLIError(f"--height-m must be finite, got {args.height_m}")
-    if not 0 < args.fov_deg < 180:
-        raise CLIError(f"--fov-deg must be in (0, 180), got {args.fov_deg}")
-    K = _read_K(args.K) if args.K else None
+    W, H = _checks.check_image(path, colour=False)
+    _checks.finite(args.height_m, "--height-m", 0, _checks.MAX_HEIGHT_M, lo_open=True)
+    _checks.finite(args.fov_deg, "--fov-deg", 0, 180, lo_open=True, hi_open=True)
+    _checks.int_in(args.seed, "--seed", 0, 2**32 - 1)
+    K = _checks.intrinsics_file(args.K, "--K") if args.K else None
+    for flag, value, suffixes in (("--out", args.out, (".json",)), ("--report", args.report, (".json",)),
+                                  ("--figure", args.figure, (".png", ".pdf", ".svg", ".jpg", ".jpeg"))):
+        if value:
+            _checks.out_file(value, flag, suffixes)
+    img, _ = _checks.read_image(path, max_side=_im.WORKING_MAX_SIDE, colour=False)
+    h, w = img.shape[:2]
+    K_work = None
+    if K is not None:  # K is in the input's pixels; the estimate runs in the working image's
+        from seethrough_pgm.camera import Camera
+
+        K_work = Camera.from_intrinsics(K, W, H).resized(w, h).K if (w, h) != (W, H) else K
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", CameraEstimationWarning)
-            est = estimate_camera(img, K=K, height_m=args.height_m, fov_deg=args.fov_deg,
+            est = estimate_camera(img, K=K_work, height_m=args.height_m, fov_deg=args.fov_deg,
                                   seed=args.seed)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
+    camera = est.camera if (w, h) == (W, H) else est.camera.resized(W, H)
 
-    cam_json = json.dumps(est.camera.to_dict(), indent=2)
+    cam_json = json.dumps(camera.to_dict(), indent=2)
     print(cam_json)
     status = "FALLBACK: level camera" if est.fallback else f"focal from {est.focal_source}"
     print(f"{path.name}: pitch {est.pitch_deg:.2f} deg, roll {est.roll_deg:.2f} deg, "
-          f"focal {est.focal:.1f} px (hfov {est.fov_deg:.1f} deg), confidence "
+          f"focal {camera.K[0, 0]:.1f} px (hfov {est.fov_deg:.1f} deg), confidence "
           f"{est.confidence:.2f}, {len(est.segments)} segments [{status}]", file=sys.stderr)
-    for w in est.warnings:
-        print(f"warning: {w}", file=sys.stderr)
+    for msg in est.warnings:
+        print(f"warning: {msg}", file=sys.stderr)
     if args.out:
         Path(args.out).write_text(cam_json + "\n")
     if args.report:
         Path(args.report).write_text(json.dumps(
-            {"image": str(path), "camera": est.camera.to_dict(), "estimate": est.summary()},
+            {"image": str(path), "camera": camera.to_dict(), "estimate": est.summary(),
+             "working_size": [w, h]},
             indent=2) + "\n")
     if args.figure:
         import matplotlib

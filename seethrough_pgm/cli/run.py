@@ -11,6 +11,11 @@ cam_K.txt`` with the rotation from ``--pitch`` or, without it, from
 ``seethrough_pgm.camera_estimation.estimate_camera`` with those intrinsics (the default pitch
 of 15 degrees where the estimate falls back); with neither option the whole camera is
 estimated. Eye height 1.8 m (``--height-m``).
+
+Images are checked from their headers before any model loads, then read one at a time (a
+folder of 10,000 photos holds one in memory); photos with a side over
+:data:`seethrough_pgm.images.WORKING_MAX_SIDE` are reduced as they are read, and the mockup's
+camera and the overlay stay in the input image's pixels.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from seethrough_pgm.cli import CLIError, keypoint_detector_arg, out_folder_arg
+from seethrough_pgm.cli import CLIError, _checks, keypoint_detector_arg
 
 NAME = "run"
 HELP = "find chairs in images: writes mockup.json, overlay.png, topview.png, mockup.obj"
@@ -56,6 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _images(items: list[str]) -> list[Path]:
+    """The image files named (folders expanded), each checked from its header."""
     out: list[Path] = []
     for it in items:
         p = Path(it)
@@ -75,64 +81,60 @@ def _images(items: list[str]) -> list[Path]:
     return out
 
 
-def _load_image(p: Path):
-    from seethrough_pgm.keypoints.detector import load_image
+def _read_images(images: list[Path]):
+    """Yield ``(path, working image, input (W, H))`` one at a time: nothing accumulates."""
+    from seethrough_pgm import images as _im
 
-    try:
-        return load_image(p)
-    except ValueError as exc:
-        raise CLIError(f"IMAGE: {exc}") from None
-
-
-def _read_K(path: str):
-    import numpy as np
-
-    try:
-        K = np.loadtxt(path, dtype=float)
-    except OSError:
-        raise CLIError(f"--intrinsics: cannot read {path!r}") from None
-    except ValueError as exc:
-        raise CLIError(f"--intrinsics: {path!r} is not a numeric 3x3 matrix ({exc})") from None
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)):
-        raise CLIError(f"--intrinsics: {path!r} must hold a finite 3x3 matrix, got shape {K.shape}")
-    if K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise CLIError(f"--intrinsics: {path!r} has non-positive focal lengths {K[0, 0]}, {K[1, 1]}")
-    return K
+    for p in images:
+        img, size = _checks.read_image(p, "IMAGE", max_side=_im.WORKING_MAX_SIDE)
+        yield p, img, size
 
 
-def _camera_for(args, img, fixed_camera, K):
-    """(camera, how it was obtained)."""
+def _camera_for(args, img, size, fixed_camera, K):
+    """(camera of the input image, camera of the working image ``img``, how it was obtained).
+
+    ``size`` is the input's (W, H); ``img`` may be reduced from it. Both cameras share R and
+    t, so 3D results are the same in either; the input's camera goes into the mockup.
+    """
     import warnings
 
     from seethrough_pgm.camera import DEFAULT_PITCH_DEG, Camera
 
-    H, W = img.shape[:2]
+    W, H = size
+    h, w = img.shape[:2]
+
+    def both(cam_input):
+        return cam_input, (cam_input if (w, h) == (W, H) else cam_input.resized(w, h))
+
     if fixed_camera is not None:
         if fixed_camera.size != (W, H):
             raise CLIError(f"--camera: the camera is {fixed_camera.width}x{fixed_camera.height} "
                            f"but the image is {W}x{H}")
-        return fixed_camera, "camera file"
+        return (*both(fixed_camera), "camera file")
     if K is not None and args.pitch is not None:
-        return Camera.from_intrinsics(K, W, H, pitch_deg=args.pitch, height_m=args.height_m), \
-            f"intrinsics, pitch {args.pitch:g} deg (given)"
+        return (*both(Camera.from_intrinsics(K, W, H, pitch_deg=args.pitch, height_m=args.height_m)),
+                f"intrinsics, pitch {args.pitch:g} deg (given)")
     try:
         from seethrough_pgm.camera_estimation import estimate_camera
     except ImportError:
         estimate_camera = None
     if estimate_camera is not None:
+        # the estimate runs on the working image, with K brought to its pixels
+        K_work = None if K is None else both(Camera.from_intrinsics(K, W, H))[1].K
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            est = estimate_camera(img, K=K, height_m=args.height_m)
+            est = estimate_camera(img, K=K_work, height_m=args.height_m)
+        cam_in = est.camera if (w, h) == (W, H) else est.camera.resized(W, H)
         if not est.fallback:
             how = "intrinsics, rotation estimated" if K is not None else "estimated"
-            return est.camera, f"{how} (pitch {est.pitch_deg:.1f} deg, roll {est.roll_deg:.1f} deg)"
+            return cam_in, est.camera, f"{how} (pitch {est.pitch_deg:.1f} deg, roll {est.roll_deg:.1f} deg)"
         if K is None:
-            return est.camera, "estimate fell back to a level camera"
+            return cam_in, est.camera, "estimate fell back to a level camera"
     if K is None:
-        return Camera.look(height_m=args.height_m, width=W, height=H), \
-            f"default (pitch {DEFAULT_PITCH_DEG:g} deg)"
-    return Camera.from_intrinsics(K, W, H, pitch_deg=DEFAULT_PITCH_DEG, height_m=args.height_m), \
-        f"intrinsics, default pitch {DEFAULT_PITCH_DEG:g} deg (estimate fell back)"
+        return (*both(Camera.look(height_m=args.height_m, width=W, height=H)),
+                f"default (pitch {DEFAULT_PITCH_DEG:g} deg)")
+    return (*both(Camera.from_intrinsics(K, W, H, pitch_deg=DEFAULT_PITCH_DEG, height_m=args.height_m)),
+            f"intrinsics, default pitch {DEFAULT_PITCH_DEG:g} deg (estimate fell back)")
 
 
 def _config(args):
@@ -152,14 +154,20 @@ def _config(args):
     if args.no_pairwise:
         changes["pairwise"] = False
     if args.iterations is not None:
-        if args.iterations < 1:
-            raise CLIError(f"--iterations must be >= 1, got {args.iterations}")
-        changes["iterations"] = args.iterations
+        changes["iterations"] = _checks.int_in(args.iterations, "--iterations", 1, _checks.MAX_ITERATIONS)
     cfg = cfg.replace(**changes) if changes else cfg
     if cfg.solver not in solvers.available():
         raise CLIError(f"solver {cfg.solver!r} is not available here; available: "
                        f"{', '.join(solvers.available())}")
     return cfg
+
+
+def _input_size(img, size):
+    """The working image brought back to the input's size (for pictures drawn in its pixels)."""
+    import numpy as np
+    from PIL import Image
+
+    return np.asarray(Image.fromarray(img).resize(tuple(size), Image.BILINEAR))
 
 
 def write_outputs(folder: Path, image, mockup, camera, object_classes, truth=None) -> None:
@@ -198,25 +206,23 @@ def staging_dir(final: Path) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    out = out_folder_arg(args.out)
+    # Everything checkable is checked here, before a model loads or an image decodes.
+    out = _checks.out_folder(args.out)
+    if args.pitch is not None:
+        _checks.finite(args.pitch, "--pitch", -90, 90, lo_open=True, hi_open=True)
+    _checks.finite(args.height_m, "--height-m", 0, _checks.MAX_HEIGHT_M, lo_open=True)
     images = _images(args.images)
+    sizes = [_checks.check_image(p) for p in images]  # headers only
     cfg = _config(args)
-    fixed_camera = None
-    if args.camera:
-        from seethrough_pgm.schema import SchemaError, load_camera
-
-        try:
-            fixed_camera = load_camera(args.camera)
-        except SchemaError as exc:
-            raise CLIError(f"--camera: {exc}") from None
-    K = _read_K(args.intrinsics) if args.intrinsics else None
+    fixed_camera = _checks.camera_file(args.camera, "--camera") if args.camera else None
+    K = _checks.intrinsics_file(args.intrinsics, "--intrinsics") if args.intrinsics else None
     if args.pitch is not None and K is None:
         raise CLIError("--pitch needs --intrinsics")
     classes = [c.strip() for c in args.classes.split(",") if c.strip()]
-    loaded = [(p, _load_image(p)) for p in images]  # read everything before any work
+    if not classes:
+        raise CLIError(f"--classes: no class named in {args.classes!r}")
     if fixed_camera is not None:
-        for p, img in loaded:
-            H, W = img.shape[:2]
+        for p, (W, H) in zip(images, sizes, strict=True):
             if fixed_camera.size != (W, H):
                 raise CLIError(f"--camera: the camera is {fixed_camera.width}x{fixed_camera.height} "
                                f"but {p.name} is {W}x{H}")
@@ -244,20 +250,24 @@ def run(args: argparse.Namespace) -> int:
             st = SeeThrough(objs, detector=detector, config=cfg)
     except FileNotFoundError as exc:
         raise CLIError(str(exc)) from None
-    many = len(loaded) > 1 or any(Path(i).is_dir() for i in args.images)
-    bar = tqdm(loaded, desc="seethrough run", unit="image", disable=not many, file=sys.stderr)
-    for p, img in bar:
+    many = len(images) > 1 or any(Path(i).is_dir() for i in args.images)
+    bar = tqdm(_read_images(images), total=len(images), desc="seethrough run", unit="image",
+               disable=not many, file=sys.stderr)
+    for p, img, size in bar:
         final = out / p.stem if many else out
         t0 = time.perf_counter()
-        camera, how = _camera_for(args, img, fixed_camera, K)
+        camera, cam_work, how = _camera_for(args, img, size, fixed_camera, K)
         t_cam = time.perf_counter() - t0
-        mockup = st.predict(img, camera)
+        mockup = st.predict(img, cam_work)
         from dataclasses import replace
 
         info = dict(mockup.inference)
         info["camera_source"] = how
         info["timings"] = {"camera": round(t_cam, 4), **info.get("timings", {})}
-        mockup = replace(mockup, image=str(p), inference=info)
+        if cam_work is not camera:
+            info["working_size"] = [img.shape[1], img.shape[0]]
+            img = _input_size(img, size)  # the overlay is drawn in the input's pixels
+        mockup = replace(mockup, image=str(p), inference=info, camera=camera)
         tmp = staging_dir(final)
         try:
             write_outputs(tmp, img, mockup, camera, objs)

@@ -62,22 +62,13 @@ def safe_torch_load(path: str | Path, what: str = "weights file"):
 
 
 def load_image(path: str | Path) -> np.ndarray:
-    """Read an image file as RGB uint8 ``[H, W, 3]``; a clear ``ValueError`` if it is not one."""
-    from PIL import Image, UnidentifiedImageError
+    """Read an image file as RGB uint8 ``[H, W, 3]``; a clear ``ValueError`` if it is not one.
 
-    p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"{p}: no such image file")
-    try:
-        with Image.open(p) as im:
-            im.load()
-            if im.mode not in ("RGB", "RGBA", "P", "CMYK", "YCbCr"):
-                raise ValueError(
-                    f"{p}: a {im.mode!r} (grey or non-colour) image; the detector needs RGB"
-                )
-            return np.asarray(im.convert("RGB"))
-    except (UnidentifiedImageError, OSError) as exc:
-        raise ValueError(f"{p}: not a readable image file ({exc})") from None
+    The size caps of :mod:`seethrough_pgm.images` apply (checked from the header first).
+    """
+    from seethrough_pgm.images import read_image
+
+    return read_image(path)[0]
 
 
 def as_rgb_uint8(image) -> np.ndarray:
