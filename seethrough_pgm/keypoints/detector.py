@@ -19,7 +19,7 @@ from seethrough_pgm.paths import DATA_DIR
 
 from .data import _letterbox
 from .maps import Heatmaps, stride_transform
-from .model import KeypointNet, ModelConfig
+from .model import KeypointNet, ModelConfig, build_model, config_from_dict
 from .peaks import peaks as _peaks
 
 __all__ = ["KeypointDetector", "DEFAULT_WEIGHTS", "load_image", "as_rgb_uint8", "safe_torch_load"]
@@ -158,8 +158,8 @@ class KeypointDetector:
         if not isinstance(blob, dict) or "config" not in blob:
             raise ValueError(f"{p}: not a keypoint weights file (no 'config')")
         try:
-            config = ModelConfig.from_dict(blob["config"])
-            model = KeypointNet(config)
+            config = config_from_dict(blob["config"])  # its "arch" picks the network class
+            model = build_model(config)
             state = blob.get("ema") or blob.get("model") or blob.get("state_dict")
             state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
             model.load_state_dict(state)

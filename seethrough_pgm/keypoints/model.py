@@ -189,3 +189,37 @@ class KeypointNet(nn.Module):
 def count_parameters(model: nn.Module, names: Sequence[str] | None = None) -> int:
     """Number of trainable parameters."""
     return sum(p.numel() for p in model.parameters() if p.requires_grad)
+
+
+#: Architectures a weights file may name in its config's ``arch`` (no ``arch``: KeypointNet).
+#: Values: "module:Network:Config", imported only when asked for.
+ARCHITECTURES: dict[str, str] = {
+    "keypointnet": "seethrough_pgm.keypoints.model:KeypointNet:ModelConfig",
+    "efficientnet_lite0_fpn": (
+        "seethrough_pgm.keypoints.model_v2:EfficientKeypointNet:EfficientKeypointConfig"
+    ),
+}
+
+
+def _architecture(arch: str):
+    import importlib
+
+    if arch not in ARCHITECTURES:
+        raise ValueError(f"unknown keypoint network architecture {arch!r}; known: "
+                         f"{', '.join(sorted(ARCHITECTURES))}")
+    mod, net, cfg = ARCHITECTURES[arch].split(":")
+    m = importlib.import_module(mod)
+    return getattr(m, net), getattr(m, cfg)
+
+
+def config_from_dict(d: dict):
+    """The architecture config recorded in a weights file (``arch`` picks its class; files
+    without one are :class:`ModelConfig`), so new architectures ship as weights, not code."""
+    _, cfg = _architecture(str(d.get("arch", "keypointnet")))
+    return cfg.from_dict({k: v for k, v in d.items() if not (cfg is ModelConfig and k == "arch")})
+
+
+def build_model(config) -> nn.Module:
+    """An untrained network of ``config``'s architecture (no pretrained weights are read)."""
+    net, _ = _architecture(str(getattr(config, "arch", "keypointnet")))
+    return net(config)
