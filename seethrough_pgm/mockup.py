@@ -5,7 +5,12 @@ scene whose objects carry a ``score``) with extra per-object keys the pipeline k
 
 - ``shape``: the template's shape parameters p (whitened PCA coefficients);
 - ``box``: the ground-aligned 3D box ``[cx, cz, hx, hz, yaw, y_min, y_max]`` (see
-  ``seethrough_pgm.evaluation.boxes``), the one the metrics use;
+  ``seethrough_pgm.evaluation.boxes``), the one the metrics use. The schema's ``pose`` and
+  ``dims`` describe this same box (the schema's model frame is centred on its box): ``pose =
+  (cx, cz, yaw, s)``, ``dims = (2 hx, y_max - y_min, 2 hz) / s``, so a mockup rendered or
+  scored through the plain schema is where its ``box`` is;
+- ``template_pose``: the fitted template's own origin (what ``shape`` is relative to), where it
+  differs from ``pose`` (the keypoint box is not centred on the template origin; about 1 cm);
 - ``iteration``: the round of refined selection that selected it (1 = first selection);
 - ``keypoints_3d``: the fitted template's keypoints in world coordinates (optional);
 - ``energy``: its unary energy when selected (optional);
@@ -52,6 +57,8 @@ from seethrough_pgm.schema import (
 __all__ = ["MOCKUP_TAG", "MockupObject", "SceneMockup"]
 
 MOCKUP_TAG = Mockup.TAG
+#: Pose/dims within this of the box's (metres, radians) already describe it (JSON rounding).
+_TOL = 1e-5
 
 
 def _round(a: np.ndarray, nd: int = 6) -> list:
@@ -84,6 +91,12 @@ class MockupObject:
         Fitted template keypoints in the world.
     energy : float or None
         Unary energy (with the context term) when selected.
+    template_pose : Pose or None
+        The fitted template's origin where it differs from ``pose``.
+
+    Given a ``box``, ``pose`` (x, z, theta) and ``dims`` are set from it (the scale kept), and a
+    given pose that differs is kept as ``template_pose``; without one the box is that of
+    ``pose`` and ``dims``. Either way the schema box equals ``box``.
     """
 
     cls: str
@@ -96,11 +109,27 @@ class MockupObject:
     iteration: int = 1
     keypoints_3d: np.ndarray | None = None
     energy: float | None = None
+    template_pose: Pose | None = None
 
     def __post_init__(self) -> None:
         b = np.asarray(self.box, float).reshape(-1)
         if b.shape != (7,):
             raise ValueError(f"MockupObject.box must have 7 numbers, got shape {b.shape}")
+        p = self.pose
+        s = float(p.s)
+        if not np.any(b):  # no box given: the box of pose and dims
+            w, h, d = (float(v) for v in self.dims)
+            b = np.array([p.x, p.z, s * w / 2, s * d / 2, p.theta, 0.0, s * h])
+        else:  # pose and dims from the box, so both describe one box
+            dims = (2 * b[2] / s, (b[6] - b[5]) / s, 2 * b[3] / s)
+            # within the files' 6-decimal rounding they agree already (a saved mockup reloaded)
+            moved = not np.allclose([p.x, p.z, p.theta], [b[0], b[1], b[4]], rtol=0, atol=_TOL)
+            if moved and self.template_pose is None:
+                object.__setattr__(self, "template_pose", p)
+            if moved:
+                object.__setattr__(self, "pose", Pose(float(b[0]), float(b[1]), float(b[4]), s))
+            if moved or not np.allclose(self.dims, dims, rtol=0, atol=_TOL):
+                object.__setattr__(self, "dims", dims)
         object.__setattr__(self, "box", b)
         object.__setattr__(self, "shape", tuple(float(v) for v in self.shape))
         object.__setattr__(self, "dims", tuple(float(v) for v in self.dims))
@@ -130,6 +159,8 @@ class MockupObject:
             d["keypoints_3d"] = _round(self.keypoints_3d, 5)
         if self.energy is not None:
             d["energy"] = round(float(self.energy), 6)
+        if self.template_pose is not None:
+            d["template_pose"] = {k: round(float(v), 6) for k, v in self.template_pose.to_dict().items()}
         return d
 
     @classmethod
@@ -144,6 +175,8 @@ class MockupObject:
             iteration=read_int(d, "iteration", where, minimum=1),
             keypoints_3d=kp,
             energy=read_float(d, "energy", where) if "energy" in d else None,
+            template_pose=Pose.from_dict(d["template_pose"], f"{where}.template_pose")
+            if d.get("template_pose") is not None else None,
         )
 
     def to_scene_object(self) -> SceneObject:

@@ -74,7 +74,10 @@ def test_empty_mockup():
 
 def test_config_defaults_and_file(tmp_path):
     c = InferenceConfig()
-    assert c.delta_r == 1.5 and c.solver == "cpsat" and c.pairwise and c.iterations >= 2
+    import solvers
+
+    # the default solver is the config module's choice (issue 15 made it exact); any registered one
+    assert c.delta_r == 1.5 and c.solver in solvers.registered() and c.pairwise and c.iterations >= 2
     p = tmp_path / "cfg.json"
     c.replace(beta=0.5, iterations=1).save(p)
     back = InferenceConfig.load(p)
@@ -146,3 +149,52 @@ def test_export_mesh_places_deformed_models(tmp_path):
         export_mesh(SceneMockup(), tmp_path / "m.stl")
     export_mesh(SceneMockup(), tmp_path / "empty.glb")
     assert (tmp_path / "empty.glb").exists()
+
+
+def test_pose_and_dims_describe_the_box():
+    """The schema box of pose/dims is the mockup's box (the pipeline's keypoint box is not
+    centred on the template origin; that origin is kept as template_pose)."""
+    from seethrough_pgm.evaluation import SceneObjects
+    from seethrough_pgm.evaluation.boxes import box_from_points
+
+    box = np.array([0.512, 3.011, 0.24, 0.26, 0.3, 0.0, 0.91])
+    o = MockupObject("chair", Pose(0.5, 3.0, 0.3, 1.05), (0.5, 0.9, 0.5), "m", 0.9, box=box)
+    assert o.template_pose == Pose(0.5, 3.0, 0.3, 1.05)
+    assert (o.pose.x, o.pose.z, o.pose.theta, o.pose.s) == (0.512, 3.011, 0.3, 1.05)
+    sb = box_from_points(o.to_scene_object().box3d()[None], np.array([o.pose.theta]))[0]
+    assert np.allclose(sb, box, atol=1e-9)
+    so = SceneObjects.from_scene(SceneMockup((o,)).to_schema())
+    assert np.allclose(so.boxes[0], box, atol=1e-9)
+    # saved and reloaded: the same, template_pose included
+    m = SceneMockup((o,))
+    back = SceneMockup.from_dict(json.loads(json.dumps(m.to_dict())))
+    assert back == m and back.objects[0].template_pose == o.template_pose
+    # a version-1 file written before this (pose = template origin, dims off) loads consistent
+    d = m.to_dict()
+    d["objects"][0]["pose"] = {"x": 0.5, "z": 3.0, "theta": 0.3, "s": 1.05}
+    d["objects"][0]["dims"] = [0.5, 0.9, 0.5]
+    del d["objects"][0]["template_pose"]
+    old = SceneMockup.from_dict(d).objects[0]
+    assert old.pose == o.pose and np.allclose(old.dims, o.dims) and old.template_pose == o.template_pose
+    # no box given: the box of pose and dims
+    p = MockupObject("chair", Pose(1.0, 2.0, 0.1, 2.0), (0.5, 0.8, 0.4), "m", 0.5)
+    assert np.allclose(p.box, [1.0, 2.0, 0.5, 0.4, 0.1, 0.0, 1.6]) and p.template_pose is None
+
+
+def test_pipeline_mockups_pose_box_agree(tmp_path):
+    """Whoever builds them (pipeline, detector baseline), mockup objects' schema boxes are
+    their boxes."""
+    from seethrough_pgm.evaluation.boxes import box_from_points
+    from seethrough_pgm.evaluation.study import Study
+    from seethrough_pgm.synth.dataset import write_dataset
+
+    write_dataset(tmp_path / "d", 2, seed=3, size=(160, 120), split="test", progress=False)
+    st = Study(tmp_path / "d", tmp_path / "r", ["single-iteration"], detector="simulated")
+    st.run(progress=False)
+    n = 0
+    for f in st.method_dir("single-iteration").glob("0*.json"):
+        for o in SceneMockup.load(f).objects:
+            sb = box_from_points(o.to_scene_object().box3d()[None], np.array([o.pose.theta]))[0]
+            assert np.allclose(sb, o.box, atol=2e-5)
+            n += 1
+    assert n > 0
