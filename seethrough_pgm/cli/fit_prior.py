@@ -46,6 +46,7 @@ def _layouts(n: int, seed: int, families=None) -> tuple[list, int]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from seethrough_pgm.atomic import atomic_path, write_text
     from seethrough_pgm.cli import CLIError
     from seethrough_pgm.prior import PairPrior, relative_poses
     from seethrough_pgm.synth.scenes import HELD_OUT_FAMILY
@@ -66,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
                        f"in {args.scenes} layouts; use more --scenes")
     prior = PairPrior(args.components, args.reg_covar, args.max_distance, classes, random_state=args.seed)
     prior.fit(X)
-    prior.save(args.out)
+    with atomic_path(args.out) as tmp:  # a reader never sees half a file
+        prior.save(tmp)
     report = {
         "classes": list(classes), "scenes": args.scenes, "seed": args.seed, "pairs": int(len(X)),
         "scenes_skipped_by_generator": skipped,
@@ -90,10 +92,10 @@ def run(args: argparse.Namespace) -> int:
                 "mean_log_likelihood_single_gaussian": round(single.score(fam), 4),
             }
     if args.figure is not None:
-        prior.plot_top_view(args.figure)
+        with atomic_path(args.figure) as tmp:
+            prior.plot_top_view(tmp)
     print(json.dumps(report, indent=1))
     if args.report is not None:
-        args.report.parent.mkdir(parents=True, exist_ok=True)
-        args.report.write_text(json.dumps(report, indent=1) + "\n")
+        write_text(args.report, json.dumps(report, indent=1) + "\n")
     print(f"wrote {args.out} ({prior})")
     return 0

@@ -27,6 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from seethrough_pgm.atomic import atomic_path, write_text
     from seethrough_pgm.cli import CLIError
     from seethrough_pgm.objects import (
         CHAIR_KEYPOINTS,
@@ -53,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         models, ids, _ = procedural_models(args.cls, args.n, args.seed)
     tpl = DeformableTemplate(args.variance, keypoint_names=names, name=args.cls).fit(models, ids)
-    tpl.save(args.out)
+    with atomic_path(args.out) as tmp:  # a reader never sees half a file
+        tpl.save(tmp)
     report = {
         "cls": args.cls, "source": args.source, "n_models": len(models), "seed": args.seed,
         "variance": args.variance, "n_components": tpl.n_components_,
@@ -75,7 +77,6 @@ def run(args: argparse.Namespace) -> int:
             }
     print(json.dumps(report, indent=1))
     if args.report is not None:
-        args.report.parent.mkdir(parents=True, exist_ok=True)
-        args.report.write_text(json.dumps(report, indent=1) + "\n")
+        write_text(args.report, json.dumps(report, indent=1) + "\n")
     print(f"wrote {args.out} ({tpl})")
     return 0
