@@ -15,6 +15,7 @@ Stages (each timed, times in ``mockup.inference["timings"]``):
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -25,7 +26,8 @@ from seethrough_pgm.config import InferenceConfig
 from seethrough_pgm.inference import CandidateBlock, InferenceResult, infer
 from seethrough_pgm.mockup import MockupObject, SceneMockup
 
-__all__ = ["PriorDensity", "SeeThrough", "block_from_candidates", "stack_heatmaps"]
+__all__ = ["PriorDensity", "SeeThrough", "block_from_candidates", "scaled_camera",
+           "scaled_candidates", "scaled_stage", "stack_heatmaps"]
 
 
 def block_from_candidates(c) -> CandidateBlock:
@@ -168,7 +170,8 @@ class SeeThrough:
 
         return peaks(hm, kw.get("threshold", 0.3), kw.get("nms_radius", 8.0 * hm.image_size[0] / 320))
 
-    def predict(self, image, camera, *, return_details: bool = False):
+    def predict(self, image, camera, *, return_details: bool = False,
+                estimate_height: bool = False):
         """The scene mockup of one image.
 
         Parameters
@@ -178,6 +181,9 @@ class SeeThrough:
             Its ``width`` x ``height`` must equal the image's size.
         return_details : bool
             Also return a dict with heatmaps, peaks, candidates and the InferenceResult.
+        estimate_height : bool
+            Treat the camera's eye height as a guess and estimate it with the selection
+            (see :meth:`select`).
 
         Raises
         ------
@@ -194,10 +200,10 @@ class SeeThrough:
         hm_all = self.detector.heatmaps(img)
         t_det = time.perf_counter() - t
         return self.predict_heatmaps(hm_all, camera, return_details=return_details,
-                                     _t_detect=t_det)
+                                     estimate_height=estimate_height, _t_detect=t_det)
 
     def predict_heatmaps(self, heatmaps, camera, *, return_details: bool = False,
-                         _t_detect: float = 0.0):
+                         estimate_height: bool = False, _t_detect: float = 0.0):
         """The scene mockup from keypoint maps already computed (e.g. by a simulated detector).
 
         ``heatmaps`` holds the channels of every class (see :func:`stack_heatmaps` to combine
@@ -205,7 +211,25 @@ class SeeThrough:
         """
         stage = self.propose(heatmaps, camera)
         stage["timings"]["detect"] = _t_detect
-        return self.select(stage, camera, return_details=return_details)
+        if not estimate_height:
+            return self.select(stage, camera, return_details=return_details)
+        out = self.select(stage, camera, return_details=return_details, estimate_height=True)
+        mk = out[0] if return_details else out
+        h0, h1 = float(camera.center[1]), float(mk.inference["eye_height"]["value"])
+        if abs(h1 / h0 - 1.0) <= self.height_repropose:
+            return out
+        # the candidates were fitted at the wrong height, their scales pulled towards 1 by the
+        # fit's regulariser: fit them again from the estimate, and estimate once more
+        cam1 = scaled_camera(camera, h1 / h0)
+        stage1 = self.propose(heatmaps, cam1)
+        stage1["timings"]["detect"] = _t_detect
+        stage1["timings"]["candidates_first_height"] = stage["timings"]["candidates"]
+        out1 = self.select(stage1, cam1, return_details=return_details, estimate_height=True)
+        mk1 = out1[0] if return_details else out1
+        eh = mk1.inference["eye_height"]
+        eh["first_estimate"] = {k: v for k, v in mk.inference["eye_height"].items()}
+        eh["initial"] = round(h0, 4)
+        return out1
 
     def propose(self, heatmaps, camera) -> dict:
         """Stages 2-3: per-class maps, peaks and candidates (reusable across configs).
@@ -234,18 +258,83 @@ class SeeThrough:
         return {"heatmaps": hms, "peaks": pks, "candidates": cands, "timings": tm}
 
     def select(self, stage: dict, camera, *, config: InferenceConfig | None = None,
-               return_details: bool = False):
+               return_details: bool = False, estimate_height: bool = False):
         """Stage 4-5: inference over the candidates of :meth:`propose`, and the mockup.
 
         ``config`` overrides the pipeline's inference config for this call (ablations on the
         same candidates). With ``return_details`` the details' ``result.graphs`` hold each
         round's factor graph (:class:`seethrough_pgm.inference.RoundGraph`).
+
+        ``estimate_height``: the camera's eye height is a guess (e.g. the paper's 1.8 m) to be
+        estimated with the selection: a scene seen from eye height ``k h`` with objects ``k``
+        times larger gives the same image, so the candidates and the camera are rescaled by
+        ``k`` until the selected objects' median scale is the class's typical size (scale 1:
+        the template's mean model), selection and estimate alternating (at most
+        :attr:`height_rounds` times). The mockup's camera is the rescaled one, and
+        ``inference.eye_height`` records the value, its source and the rounds.
         """
+        cfg = config or self.config
+        tm = dict(stage["timings"])
+        t = time.perf_counter()
+        if not estimate_height:
+            res = self._infer(stage, camera, cfg, return_details)
+            height = {"value": round(float(camera.center[1]), 4), "source": "given"}
+        else:
+            res, camera, height = self._infer_with_height(stage, camera, cfg, return_details)
+        tm["inference"] = time.perf_counter() - t
+        t = time.perf_counter()
+        mockup = self._mockup(res, camera, cfg, {n: len(c) for n, c in stage["candidates"].items()})
+        mockup.inference["eye_height"] = height
+        tm["mockup"] = time.perf_counter() - t
+        mockup.inference["timings"] = {k: round(v, 4) for k, v in tm.items()}
+        if return_details:
+            return mockup, {"heatmaps": stage["heatmaps"], "peaks": stage["peaks"],
+                            "candidates": stage["candidates"], "result": res, "camera": camera}
+        return mockup
+
+    #: Bounds (metres) of an estimated eye height; an estimate outside is clipped and flagged.
+    height_bounds: tuple[float, float] = (0.8, 2.5)
+    #: Most selection rounds when estimating the eye height.
+    height_rounds: int = 3
+    #: Where the first estimate moves the eye height by more than this fraction, the
+    #: candidates are fitted again from it (:meth:`predict_heatmaps`).
+    height_repropose: float = 0.05
+
+    def _infer_with_height(self, stage: dict, camera, cfg, keep_graphs: bool):
+        h0 = float(camera.center[1])
+        lo, hi = self.height_bounds
+        k, clipped, tries = 1.0, False, []
+        for _ in range(self.height_rounds):
+            cam_k = scaled_camera(camera, k)
+            res = self._infer(scaled_stage(stage, k), cam_k, cfg, keep_graphs)
+            scales = np.concatenate([b.poses[:, 3] for b in res.selected])
+            tries.append({"height": round(h0 * k, 4), "selected": int(len(scales)),
+                          "median_scale": round(float(np.median(scales)), 4) if len(scales) else None})
+            if not len(scales):
+                break
+            # at world scale k the objects have scale k * s0; scale 1 (the class's typical
+            # size) wants the world scaled by k / median
+            raw = h0 * k / float(np.median(scales))
+            clipped = not lo <= raw <= hi
+            k_new = float(np.clip(raw, lo, hi)) / h0
+            if abs(k_new / k - 1.0) < 0.01:
+                break
+            k = k_new
+        measured = bool(tries[-1]["selected"])
+        height = {
+            "value": round(float(cam_k.center[1]), 4),
+            "source": "estimated" if measured else "default: nothing selected to measure",
+            "initial": round(h0, 4),
+            "bounds": list(self.height_bounds),
+            "clipped": bool(measured and clipped),
+            "rounds": tries,
+        }
+        return res, cam_k, height
+
+    def _infer(self, stage: dict, camera, cfg, keep_graphs: bool) -> InferenceResult:
         from seethrough_pgm.candidates import Candidates, refine_candidates
 
-        cfg = config or self.config
         hms, cands = stage["heatmaps"], stage["candidates"]
-        tm = dict(stage["timings"])
         blocks = {}
         for obj in self.object_classes:
             b = block_from_candidates(cands[obj.name])
@@ -265,20 +354,10 @@ class SeeThrough:
                                       source=new)
             return refit
 
-        t = time.perf_counter()
         sig = {n: self._sigma(hms[n]) for n in hms}
-        res = infer(blocks, hms, camera, self.priors, cfg, sigma=sig,
-                    refit={o.name: make_refit(o) for o in self.object_classes},
-                    keep_graphs=return_details)
-        tm["inference"] = time.perf_counter() - t
-        t = time.perf_counter()
-        mockup = self._mockup(res, camera, cfg, {n: len(c) for n, c in cands.items()})
-        tm["mockup"] = time.perf_counter() - t
-        mockup.inference["timings"] = {k: round(v, 4) for k, v in tm.items()}
-        if return_details:
-            return mockup, {"heatmaps": hms, "peaks": stage["peaks"], "candidates": cands,
-                            "result": res}
-        return mockup
+        return infer(blocks, hms, camera, self.priors, cfg, sigma=sig,
+                     refit={o.name: make_refit(o) for o in self.object_classes},
+                     keep_graphs=keep_graphs)
 
     def _mockup(self, res: InferenceResult, camera, cfg, n_cands) -> SceneMockup:
         objs = []
@@ -318,6 +397,32 @@ class _OneWay:
 
     def log_ratio(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return _pair_log_density(self.prior, a, b) - self._peak
+
+
+def scaled_camera(camera, k: float):
+    """The camera of the world scaled by ``k`` about its origin: same image of a ``k``-times
+    larger scene, eye height ``k`` times the camera's."""
+    from seethrough_pgm.camera import Camera
+
+    if k == 1.0:
+        return camera
+    return Camera(camera.width, camera.height, camera.K, camera.R, np.asarray(camera.t) * k)
+
+
+def scaled_candidates(c, k: float):
+    """``candidates.Candidates`` of the world scaled by ``k``: positions, scales and 3D
+    keypoints times ``k``; projections, shapes and losses unchanged."""
+    if k == 1.0 or not len(c):
+        return c
+    return dataclasses.replace(c, x=c.x * k, z=c.z * k, scale=c.scale * k,
+                               keypoints_3d=c.keypoints_3d * k)
+
+
+def scaled_stage(stage: dict, k: float) -> dict:
+    """A :meth:`SeeThrough.propose` stage with its candidates in the world scaled by ``k``."""
+    if k == 1.0:
+        return stage
+    return {**stage, "candidates": {n: scaled_candidates(c, k) for n, c in stage["candidates"].items()}}
 
 
 def _pose(x, z, th, s):

@@ -111,3 +111,38 @@ def test_config_candidates_reach_the_candidate_stage(chair):
     st = SeeThrough([chair], detector=SimulatedDetector(seed=0), config=cfg, candidate_config=FAST)
     cc = st.candidate_config
     assert (cc.max_candidates, cc.n_starts, cc.tau_u, cc.refine_iters) == (3, 6, 7.0, FAST.refine_iters)
+
+
+def test_scaled_world_projects_the_same():
+    from seethrough_pgm.pipeline import scaled_camera
+
+    rng = np.random.default_rng(3)
+    X = np.c_[rng.uniform(-1, 1, 20), rng.uniform(0, 1, 20), rng.uniform(2, 5, 20)]
+    for k in (0.6, 1.0, 1.4):
+        cam = scaled_camera(CAM, k)
+        assert cam.center[1] == pytest.approx(1.8 * k)
+        np.testing.assert_allclose(cam.project(X * k), CAM.project(X), atol=1e-9)
+
+
+def test_eye_height_estimated_from_the_selected_chairs(chair):
+    # chairs of the template's size seen from 1.2 m; the pipeline is told 1.8 m
+    from seethrough_pgm.pipeline import scaled_camera
+
+    true_h = 1.2
+    poses = np.array([[-0.6, 3.0, 0.0, 1.0], [0.0, 3.0, 0.0, 1.0], [0.6, 3.0, 0.0, 1.0],
+                      [0.0, 4.2, np.pi, 1.0]])
+    kp, _ = _truth(chair, poses)
+    true_cam = scaled_camera(CAM, true_h / 1.8)
+    sim = SimulatedDetector(seed=0, false_positives=0.0)
+    hm = sim.from_points(true_cam.project(kp), np.zeros((4, 8), int), np.zeros(4), (320, 240), seed=1)
+    st = SeeThrough([chair], detector=sim, config=InferenceConfig(pairwise=False),
+                    candidate_config=FAST)
+    guess = scaled_camera(true_cam, 1.8 / true_h)
+    m = st.predict_heatmaps(hm, guess, estimate_height=True)
+    eh = m.inference["eye_height"]
+    assert eh["source"] == "estimated" and eh["initial"] == pytest.approx(1.8)
+    assert eh["value"] == pytest.approx(true_h, rel=0.08)
+    assert m.camera.center[1] == pytest.approx(eh["value"], abs=1e-3)
+    assert np.median([o.pose.s for o in m.objects]) == pytest.approx(1.0, rel=0.1)
+    fixed = st.predict_heatmaps(hm, guess)
+    assert fixed.inference["eye_height"] == {"value": 1.8, "source": "given"}
