@@ -47,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="chairs wanted per occlusion bin when stratifying (default 2n)")
     parser.add_argument("--no-stratify", action="store_true", help="do not stratify the test split")
     parser.add_argument("--plain", action="store_true", help="no domain randomisation")
+    parser.add_argument("--generator", default="synth-1", choices=["synth-1", "synth-2"],
+                        help="generator version (default synth-1, the benchmark's; synth-2 adds "
+                             "clutter, chair-free rooms, textures, lights and camera effects)")
     parser.add_argument("--layouts-only", action="store_true",
                         help="write only layouts (scenes.jsonl), fast, for learning pair priors")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -83,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         m = write_dataset(out, args.n, seed=args.seed, size=size, families=fams, split=args.split,
                           stratify=False if args.no_stratify else None, bin_quota=args.bin_quota,
-                          randomize=not args.plain, progress=not args.quiet, log=print)
+                          randomize=not args.plain, progress=not args.quiet, log=print,
+                          generator=args.generator)
     except FileExistsError as exc:
         raise CLIError(f"--out: {exc}") from None
     print(f"wrote {m['n']} images to {out} (chairs per occlusion bin: {m['chairs_per_bin']}; "

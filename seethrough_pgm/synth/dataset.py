@@ -123,7 +123,8 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, size: tuple[int, int] 
                   families: Sequence[str] | None = None, split: str = "none",
                   stratify: bool | None = None, bin_quota: int | None = None,
                   randomize: bool = True, progress: bool = True,
-                  log: Callable[[str], None] | None = None) -> dict[str, Any]:
+                  log: Callable[[str], None] | None = None,
+                  generator: str = GENERATOR_VERSION) -> dict[str, Any]:
     """Write ``n`` annotated images to ``out`` and return the manifest (resuming an unfinished
     run with the same arguments; see the module docstring for what a rerun does).
 
@@ -146,6 +147,9 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, size: tuple[int, int] 
         Domain randomisation of appearance.
     log : callable, optional
         Told (one line) when an earlier dataset in ``out`` is replaced.
+    generator : {"synth-1", "synth-2"}
+        Generator version (default ``synth-1``, the benchmark's); ``synth-2`` is
+        :func:`seethrough_pgm.synth.looks.sample_image_v2`. Recorded in the manifest.
 
     Raises
     ------
@@ -170,7 +174,13 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, size: tuple[int, int] 
     quota = 2 * n if bin_quota is None else int(bin_quota)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    params = {"generator_version": GENERATOR_VERSION, "seed": int(seed), "split": split, "n": n,
+    if generator == GENERATOR_VERSION:
+        sample = sample_image
+    else:
+        from seethrough_pgm.synth.looks import sampler
+
+        sample = sampler(generator)  # ValueError naming the known versions
+    params = {"generator_version": generator, "seed": int(seed), "split": split, "n": n,
               "size": list(size), "families": list(families), "stratified": bool(stratify),
               "bin_quota": quota if stratify else None, "randomize": bool(randomize)}
     done = _prepare_folder(out, params, log)
@@ -194,7 +204,7 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, size: tuple[int, int] 
                 raise RuntimeError("ran out of image seeds")
             s = image_seed(seed, split, cand)
             cand += 1
-            res = sample_image(s, size=size, families=families, pool=pool, randomize=randomize)
+            res = sample(s, size=size, families=families, pool=pool, randomize=randomize)
             if stratify and cand <= max_cand:
                 c = _bin_counts(res)
                 short = [b for b in BINS if counts[b] < quota]
@@ -217,7 +227,7 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, size: tuple[int, int] 
     manifest = {
         "schema": "seethrough.dataset",
         "version": 1,
-        "generator_version": GENERATOR_VERSION,
+        "generator_version": generator,
         "package_version": __version__,
         "seed": int(seed),
         "split": split,

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from seethrough_pgm.paths import DATA_DIR
+from seethrough_pgm.synth import distractors as _distractors
 
 __all__ = [
     "CHAIR_KEYPOINTS",
@@ -62,6 +63,7 @@ KEYPOINTS: dict[str, tuple[str, ...]] = {
     "sofa": (),
     "plant": (),
     "partition": (),
+    "clutter": (),  # synth-2 distractors (synth.distractors); appended: earlier ids unchanged
 }
 CLASSES: tuple[str, ...] = tuple(KEYPOINTS)
 CHAIR_STYLES: tuple[str, ...] = (
@@ -80,6 +82,7 @@ STYLES: dict[str, tuple[str, ...]] = {
     "sofa": ("two_seat", "three_seat"),
     "plant": ("potted",),
     "partition": ("panel",),
+    "clutter": _distractors.CLUTTER_STYLES,
 }
 #: Material slots of mesh faces (the renderer gives each slot of each object a material).
 PART_NAMES: tuple[str, ...] = ("frame", "seat", "back", "metal", "fabric", "pot", "leaf", "top")
@@ -687,6 +690,8 @@ def _build(cls: str, style: str, seed: int) -> ObjectModel:
         m, kp, params = _sofa(rng, style)
     elif cls == "plant":
         m, kp, params = _plant(rng, style)
+    elif cls == "clutter":
+        m, kp, params = _distractors.build_clutter(rng, style)
     else:
         m, kp, params = _partition(rng, style)
     V, F, P, prim = m.build()
