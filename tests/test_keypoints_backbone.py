@@ -196,3 +196,40 @@ def test_detector_loads_v2_weights_from_metadata(tmp_path):
     # and a non-square image is letterboxed, its transform carried
     hm2 = det.heatmaps(np.zeros((300, 300, 3), np.uint8))
     assert hm2.maps.shape == (8, 30, 40) and hm2.image_size == (300, 300)
+
+
+# ------------------------------------------------------------------ training v2
+def test_targets_v2_stride_and_centre():
+    from seethrough_pgm.keypoints.train_v2 import make_targets_v2
+
+    pts = torch.full((1, 2, 8, 2), float("nan"))
+    pts[0, 0, :, 0] = torch.arange(8) * 8.0 + 3.5  # input px: map px 0..7 at stride 8
+    pts[0, 0, :, 1] = 19.5  # map row 2
+    kt, ct = make_targets_v2(pts, (4, 8), 8, 1.0, (("chair", CHAIR_KEYPOINTS),), 2.0)
+    assert kt.shape == (1, 8, 4, 8) and ct.shape == (1, 1, 4, 8)
+    for c in range(8):
+        assert float(kt[0, c, 2, c]) == pytest.approx(1.0)
+    # the centroid (map x 3.5, y 2) between pixels 3 and 4: equal and the row's maximum
+    assert float(ct[0, 0, 2, 3]) == pytest.approx(float(ct[0, 0, 2, 4]))
+    assert float(ct[0, 0, 2].max()) == pytest.approx(float(ct[0, 0, 2, 3]))
+
+
+def test_train_v2_smoke_resume_and_load(tmp_path):
+    """A few steps on the toy data: weights the detector loads, a checkpoint that resumes."""
+    from seethrough_pgm.keypoints.detector import KeypointDetector
+    from seethrough_pgm.keypoints.toy import write_toy_dataset
+    from seethrough_pgm.keypoints.train_v2 import TrainV2Config, train_v2
+
+    data = write_toy_dataset(tmp_path / "toy", 6, seed=1, size=(128, 96))
+    mcfg = EfficientKeypointConfig(input_size=(96, 72), decoder=16)
+    cfg = TrainV2Config(max_steps=2, batch_size=2, pretrained=False, device="cpu", threads=1,
+                        warmup_steps=1)
+    out = tmp_path / "run" / "v2.pt"
+    res = train_v2(data, out, cfg, mcfg, cache_dir=tmp_path / "cache", log=lambda s: None)
+    assert res["history"][-1]["steps"] == 2 and out.is_file()
+    det = KeypointDetector.load(out)
+    assert isinstance(det.model, EfficientKeypointNet)
+    assert det.meta["arch"] == ARCH and det.meta["train_seed"] == 0
+    assert det.heatmaps(np.zeros((96, 128, 3), np.uint8)).maps.shape == (8, 9, 12)
+    res2 = train_v2(data, out, cfg, mcfg, cache_dir=tmp_path / "cache", log=lambda s: None)
+    assert res2["history"][-1]["steps"] == 4 and len(res2["history"]) == 2  # resumed
