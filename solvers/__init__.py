@@ -7,16 +7,20 @@ ones. Optional back-ends report themselves unavailable instead of failing at imp
 """
 
 from .base import (
+    OPTIMALITY_ABS_TOL,
+    OPTIMALITY_REL_TOL,
     Outcome,
     Run,
     Solver,
     SolveResult,
     SolverUnavailable,
     Status,
+    StopReason,
     TracePoint,
     UnsupportedGraph,
     available,
     get,
+    optimality_tolerance,
     register,
     registered,
     solve,
@@ -29,6 +33,8 @@ from . import bruteforce, cpsat, icm, milp  # noqa: E402,F401  isort: skip
 from . import adapters, bp, decompose, elimination, hybrid, local_search, qpbo, trws  # noqa: E402,F401  isort: skip
 
 __all__ = [
+    "OPTIMALITY_ABS_TOL",
+    "OPTIMALITY_REL_TOL",
     "Outcome",
     "Quantized",
     "Run",
@@ -36,10 +42,12 @@ __all__ = [
     "Solver",
     "SolverUnavailable",
     "Status",
+    "StopReason",
     "TracePoint",
     "UnsupportedGraph",
     "available",
     "get",
+    "optimality_tolerance",
     "quantize",
     "register",
     "registered",

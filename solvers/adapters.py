@@ -2,17 +2,25 @@
 package is missing: pgmpy (its Mplp, as a reference), toulbar2 (``pytoulbar2``), ``thinqpbo``.
 
 Install the extras with ``pip install "seethrough-pgm[toulbar2]"`` / ``[thinqpbo]``.
+
+pgmpy's Mplp and toulbar2 cannot be stopped at a wall-clock deadline from Python (toulbar2's
+own timer counts whole CPU seconds), so both run in a forked child stopped at the time limit
+(:mod:`solvers.child`); a child stopped before it answered leaves the best labeling known
+here (the feasibility check's, else the unary argmin: ``FEASIBLE`` if finite, else
+``UNKNOWN``).
 """
 
 from __future__ import annotations
 
 import importlib.util
+import math
 
 import numpy as np
 
 from factors import CompiledGraph
 
-from .base import Outcome, Run, Solver, Status, register
+from .base import Outcome, Run, Solver, Status, StopReason, register
+from .child import ChildFailed, ChildTimeout, call_in_child
 from .pairwise import ensure_feasible, pairwise_problem, penalised
 
 __all__ = ["PgmpyMplp", "Toulbar2", "ThinQPBO"]
@@ -20,6 +28,20 @@ __all__ = ["PgmpyMplp", "Toulbar2", "ThinQPBO"]
 
 def _has(mod: str) -> bool:
     return importlib.util.find_spec(mod) is not None
+
+
+def _in_child(fn, args, run: Run, graph: CompiledGraph, init) -> Outcome:
+    """``fn(*args) -> Outcome`` in a child stopped at the run's limit (0.1 s kept to return);
+    without a limit, here."""
+    left = run.time_left()
+    if left is None:
+        return fn(*args)
+    try:
+        return call_in_child(fn, args, timeout=None if left is None else max(0.0, left - 0.1))
+    except (ChildTimeout, ChildFailed) as exc:
+        x = init if init is not None else graph.unary_argmin()
+        stop = StopReason.TIME_LIMIT if isinstance(exc, ChildTimeout) else StopReason.COMPLETED
+        return Outcome(x, Status.UNKNOWN, info={"child": str(exc)}, stop_reason=stop)
 
 
 @register
@@ -35,22 +57,37 @@ class PgmpyMplp(Solver):
     max_iterations : int
     tighten_triplet : bool
     penalty : "auto" or float
+    time_limit : float or None
+        The child running pgmpy is killed at the limit.
     """
 
     name = "pgmpy_mplp"
     exact = False
     max_arity = 2
 
-    def __init__(self, *, max_iterations: int = 100, tighten_triplet: bool = False, penalty: float | str = "auto"):
+    def __init__(
+        self,
+        *,
+        max_iterations: int = 100,
+        tighten_triplet: bool = False,
+        penalty: float | str = "auto",
+        time_limit: float | None = None,
+    ):
         self.max_iterations = max_iterations
         self.tighten_triplet = tighten_triplet
         self.penalty = penalty
+        self.time_limit = time_limit
 
     @classmethod
     def is_available(cls) -> bool:
         return _has("pgmpy")
 
     def _solve(self, graph: CompiledGraph, init, run: Run) -> Outcome:
+        import pgmpy.inference  # noqa: F401  imported here, so a forked child does not pay it
+
+        return _in_child(self._mplp, (graph,), run, graph, init)
+
+    def _mplp(self, graph: CompiledGraph) -> Outcome:
         import warnings
 
         from pgmpy.factors.discrete import DiscreteFactor
@@ -82,50 +119,164 @@ class PgmpyMplp(Solver):
         x = np.array([int(res.get(nm, 0)) for nm in names], dtype=np.int64)
         x, infeasible = ensure_feasible(graph, p, x, unary, edges, tables)
         info = {"hard_constraints": "penalty+repair", "penalty": P} if p.has_hard else {}
-        return Outcome(x, status=Status.INFEASIBLE if infeasible else Status.FEASIBLE, info=info)
+        return Outcome(x, status=Status.INFEASIBLE if infeasible else Status.FEASIBLE, info=info,
+                       stop_reason=StopReason.COMPLETED)
 
 
 @register
 class Toulbar2(Solver):
     """toulbar2 (exact weighted CSP branch and bound) through ``pytoulbar2``; optional extra.
 
+    The model is built in bulk (``AddFunctions`` per arity and table shape); hard constraints
+    are toulbar2's hard costs (``inf``, its top), one merged table per scope; ``OPTIMAL`` only
+    when toulbar2's dual bound meets its solution's cost, the bound reported is that dual
+    bound less the rounding error of the costs (``resolution`` per entry).
+
     Parameters
     ----------
     time_limit : float or None
-    resolution : float
-        Energy per integer cost unit.
+        Wall-clock seconds; toulbar2 runs in a child process killed at the limit.
+    resolution : int
+        Decimal digits of the costs (toulbar2's ``resolution``).
+    seed : int
     """
 
     name = "toulbar2"
     exact = True
 
-    def __init__(self, *, time_limit: float | None = None, resolution: float = 1e-6):
+    def __init__(self, *, time_limit: float | None = None, resolution: int = 6, seed: int = 1):
         self.time_limit = time_limit
         self.resolution = resolution
+        self.seed = seed
 
     @classmethod
     def is_available(cls) -> bool:
         return _has("pytoulbar2")
 
-    def _solve(self, graph: CompiledGraph, init, run: Run) -> Outcome:  # pragma: no cover - extra
-        import pytoulbar2
+    def validate_params(self) -> None:
+        super().validate_params()
+        if not 0 <= int(self.resolution) <= 9:
+            raise ValueError(f"solver 'toulbar2': parameter resolution must be 0..9, got {self.resolution!r}")
 
-        from .elimination import graph_tables
+    def _solve(self, graph: CompiledGraph, init, run: Run) -> Outcome:
+        import pytoulbar2  # noqa: F401  imported here, so a forked child does not pay it
 
-        cfn = pytoulbar2.CFN(ubinit=None, resolution=int(round(-np.log10(self.resolution))))
-        for v in range(graph.n_variables):
-            cfn.AddVariable(f"x{v}", range(int(graph.n_states[v])))
-        top = 1e9
-        for scope, t in graph_tables(graph):
-            tt = np.where(np.isfinite(t), t, top)
-            cfn.AddFunction([f"x{v}" for v in scope], tt.ravel().tolist())
-        if self.time_limit is not None:
-            cfn.CFN.timer(int(max(1, self.time_limit)))
-        sol = cfn.Solve()
-        if sol is None:
-            return Outcome(np.zeros(graph.n_variables, np.int64), status=Status.INFEASIBLE, bound=np.inf)
-        x = np.asarray(sol[0], dtype=np.int64)
-        return Outcome(x, status=Status.OPTIMAL, bound=float(graph.energy(x)) - graph.n_variables * self.resolution)
+        left = run.time_left()
+        # toulbar2's timer: whole CPU seconds; the child is killed at the wall-clock limit
+        cpu = 0 if left is None else max(1, math.ceil(left))
+        return _in_child(_toulbar2_solve, (graph, int(self.resolution), int(self.seed), cpu), run,
+                         graph, init)
+
+
+def _toulbar2_model(graph: CompiledGraph):
+    """Bulk arrays for toulbar2: ``groups`` of ``(scopes [F, a], tables [F, k1..ka])`` with
+    hard constraints folded in as ``inf`` (pairs and singles merged into the soft tables of
+    the same scope; higher-arity forbidden tuples as their own tables, one per scope)."""
+    K = graph.n_states
+    n = graph.n_variables
+    un = np.where(graph.state_mask, graph.unary, np.inf)
+    edges, ptab = graph.merged_pairwise
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    ptab = np.array(ptab, dtype=float)
+    hv, hs = graph.hard_pairs
+    single = hv[:, 0] == hv[:, 1]
+    un[hv[single, 0], hs[single, 0]] = np.inf
+    # hard pairs onto pair tables: existing edges where they match, new (zero) tables else
+    a, b, sa, sb = hv[~single, 0], hv[~single, 1], hs[~single, 0], hs[~single, 1]
+    sw = a > b
+    a, b, sa, sb = np.where(sw, b, a), np.where(sw, a, b), np.where(sw, sb, sa), np.where(sw, sa, sb)
+    key_e = edges[:, 0] * max(n, 1) + edges[:, 1]
+    key_h = a * max(n, 1) + b
+    new = np.setdiff1d(np.unique(key_h), key_e)
+    if len(new):
+        Km = ptab.shape[1] if len(ptab) else graph.max_states
+        edges = np.concatenate([edges, np.stack([new // max(n, 1), new % max(n, 1)], 1)])
+        ptab = np.concatenate([ptab.reshape(-1, Km, Km), np.zeros((len(new), Km, Km))])
+        key_e = edges[:, 0] * max(n, 1) + edges[:, 1]
+    if len(key_h):
+        order = np.argsort(key_e)
+        pos = order[np.searchsorted(key_e[order], key_h)]
+        ptab[pos, sa, sb] = np.inf
+    groups = []
+    groups.append((np.arange(n)[:, None], un))  # unaries (sliced per state count below)
+    groups.append((edges, ptab))
+    for grp in graph.higher:
+        if len(grp):
+            groups.append((np.asarray(grp.scopes), np.asarray(grp.tables)))
+    for scopes, assign in graph.forbidden:
+        if len(scopes) and scopes.shape[1] > 2:
+            Km = graph.max_states
+            t = np.zeros((len(scopes),) + (Km,) * scopes.shape[1])
+            t[(np.arange(len(scopes)),) + tuple(assign.T)] = np.inf
+            groups.append((np.asarray(scopes), t))
+    out = []
+    for scopes, tables in groups:
+        if not len(scopes):
+            continue
+        shapes = K[scopes]
+        ushape, inv = np.unique(shapes, axis=0, return_inverse=True)
+        for u, shp in enumerate(ushape):
+            rows = np.flatnonzero(inv.reshape(-1) == u)
+            sl = (rows,) + tuple(slice(0, int(k)) for k in shp)
+            out.append((scopes[rows], np.ascontiguousarray(tables[sl])))
+    return out
+
+
+def _toulbar2_solve(graph: CompiledGraph, resolution: int, seed: int, cpu: int) -> Outcome:
+    """Runs in the child: build in bulk, solve, read toulbar2's status and dual bound."""
+    import pytoulbar2
+
+    n = graph.n_variables
+    cfn = pytoulbar2.CFN(ubinit=None, resolution=resolution, seed=seed, verbose=-1)
+    for v in range(n):
+        cfn.AddVariable(f"x{v}", range(int(graph.n_states[v])))
+    n_tables = 0
+    try:
+        for scopes, tables in _toulbar2_model(graph):
+            n_tables += len(scopes)
+            a = scopes.shape[1]
+            if a == 1 and tables.shape[1] > 1:
+                cfn.AddFunctions(np.ascontiguousarray(scopes[:, 0], dtype=np.int64),
+                                 np.ascontiguousarray(tables, dtype=np.float64))
+            elif a in (2, 3) and min(tables.shape[1:]) > 1:
+                cfn.AddFunctions(np.ascontiguousarray(scopes, dtype=np.int64),
+                                 np.ascontiguousarray(tables, dtype=np.float64))
+            else:  # arity > 3 or a one-state variable in the scope: one call per table
+                for sc, t in zip(scopes.tolist(), tables, strict=True):
+                    flat = t.ravel()
+                    if np.all(flat == flat[0]) and np.isfinite(flat[0]):
+                        cfn.AddFunction([], float(flat[0]))
+                    elif flat.size == 1:
+                        cfn.AddFunction([], float(flat[0]))
+                    else:
+                        cfn.AddFunction(sc, flat.tolist())
+    except cfn.Contradiction:
+        # toulbar2 found the hard costs contradictory while posting them
+        return Outcome(np.zeros(n, np.int64), Status.INFEASIBLE, bound=np.inf,
+                       info={"toulbar2": "contradiction while posting"},
+                       stop_reason=StopReason.COMPLETED)
+    if graph.constant:
+        cfn.AddFunction([], float(graph.constant))
+    sol = cfn.Solve(timeLimit=int(cpu))
+    dual = float(cfn.GetDDualBound())
+    # costs are rounded to 10**-resolution per entry: the optimum of the rounded problem is
+    # within half a unit per table of the true one
+    q = 0.5 * 10.0 ** (-resolution) * (n_tables + 1)
+    info = {"quantization_error": q, "toulbar2_dual_bound": dual, "toulbar2_nodes": int(cfn.GetNbNodes())}
+    if sol is None:
+        if math.isinf(dual) and dual > 0:
+            return Outcome(np.zeros(n, np.int64), Status.INFEASIBLE, bound=np.inf, info=info,
+                           stop_reason=StopReason.COMPLETED)
+        # no solution and not proven: the time ran out
+        return Outcome(graph.unary_argmin(), Status.UNKNOWN, bound=dual - q, info=info,
+                       stop_reason=StopReason.TIME_LIMIT)
+    x = np.asarray(sol[0], dtype=np.int64)
+    ub = float(sol[1])
+    info["toulbar2_cost"] = ub
+    proven = dual >= ub - 0.5 * 10.0 ** (-resolution)
+    status = Status.OPTIMAL if proven else Status.FEASIBLE
+    stop = StopReason.COMPLETED if proven else StopReason.TIME_LIMIT
+    return Outcome(x, status, bound=dual - q, info=info, stop_reason=stop)
 
 
 @register
@@ -136,7 +287,11 @@ class ThinQPBO(Solver):
     Parameters
     ----------
     scale : float
-        Integer units per energy unit.
+        Integer units per energy unit (lowered when the energy would overflow C++ ints).
+
+    Hard constraints enter as the exact finite penalty; an infeasible completion is repaired.
+    Persistencies are those of the rounded energy (no quantisation error is reported, so no
+    bound either).
     """
 
     name = "thinqpbo"
@@ -151,20 +306,37 @@ class ThinQPBO(Solver):
     def is_available(cls) -> bool:
         return _has("thinqpbo")
 
-    def _solve(self, graph: CompiledGraph, init, run: Run) -> Outcome:  # pragma: no cover - extra
+    def _solve(self, graph: CompiledGraph, init, run: Run) -> Outcome:
         import thinqpbo as tq
 
         p = pairwise_problem(graph, "thinqpbo")
+        # hard constraints as the exact finite penalty (any violating labeling costs more than
+        # every feasible one), so thinqpbo's persistencies hold for the constrained problem
+        unary, edges, tables, P = penalised(p)
         q = tq.QPBOInt()
         q.add_node(p.n)
-        s = self.scale
+        # C++ ints: keep every term within 2**30 / (number of terms) so sums cannot overflow
+        top = float(max(np.abs(unary).max(initial=0.0), np.abs(tables).max(initial=0.0)))
+        cap = (2**30) / max(1.0, 4.0 * (p.n + len(edges))) / max(top, 1e-300)
+        s = min(float(self.scale), cap)
         for i in range(p.n):
-            q.add_unary_term(i, int(round(p.unary[i, 0] * s)), int(round(p.unary[i, 1] * s)))
-        for (a, b), t in zip(p.edges.tolist(), p.tables, strict=True):
+            q.add_unary_term(i, int(round(unary[i, 0] * s)), int(round(unary[i, 1] * s)))
+        for (a, b), t in zip(edges.tolist(), tables, strict=True):
             q.add_pairwise_term(a, b, *(int(round(v * s)) for v in t.ravel()))
         q.solve()
         q.compute_weak_persistencies()
         lab = np.array([q.get_label(i) for i in range(p.n)])
         pers = lab >= 0
         x = np.where(pers, lab, 0).astype(np.int64)
-        return Outcome(x, status=Status.FEASIBLE, persistent=pers)
+        info = {"scale": s}
+        if p.has_hard:
+            info.update(hard_constraints="penalty+repair", penalty=P)
+            if not graph.is_feasible(x):
+                x, infeasible = ensure_feasible(graph, p, x, unary, edges, tables,
+                                                time_limit=run.time_left())
+                pers = None  # the completion moved persistent labels: claim none
+                if infeasible:
+                    return Outcome(x, status=Status.INFEASIBLE, info=info)
+        # finite energy: FEASIBLE; a labeling still breaking a constraint: UNKNOWN
+        status = Status.FEASIBLE if np.isfinite(graph.energy(x)) else Status.UNKNOWN
+        return Outcome(x, status=status, persistent=pers, info=info)

@@ -18,12 +18,30 @@ Register with the decorator::
             labels = ...
             run.report(labels)          # trace point; returns True when asked to stop
             return Outcome(labels, status=Status.FEASIBLE)
+
+The contract :meth:`Solver.solve` enforces for every solver (so no solver can break it):
+
+- ``status`` is OR-Tools' vocabulary (:class:`Status`); why the run stopped is apart from it
+  (:class:`StopReason`).
+- ``time_limit`` (seconds, finite and > 0, or None) bounds the wall time of ``solve()`` from
+  entry to return: parameter checks, compilation, the feasibility check, model building and
+  search. Solvers poll :meth:`Run.check_time` in long loops; when it fires, the best labeling
+  reported so far is returned.
+- Before any solver runs, the shared feasibility check (:func:`solvers.feasibility.check`)
+  decides whether the hard constraints alone can be met; if they cannot, every solver
+  returns ``INFEASIBLE`` (bound ``inf``).
+- A finite energy is ``FEASIBLE`` (or ``OPTIMAL``); an infinite one is ``UNKNOWN`` (or
+  ``INFEASIBLE`` when proven). ``OPTIMAL`` needs a bound within :func:`optimality_tolerance`
+  of the energy; a claim that fails is downgraded to ``FEASIBLE`` and said so in
+  ``info["contract"]``.
 """
 
 from __future__ import annotations
 
 import enum
 import inspect
+import math
+import numbers
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -34,16 +52,21 @@ import numpy as np
 from factors import CompiledGraph, FactorGraph
 
 __all__ = [
+    "OPTIMALITY_ABS_TOL",
+    "OPTIMALITY_REL_TOL",
     "Outcome",
     "Run",
     "SolveResult",
     "Solver",
     "SolverUnavailable",
     "Status",
+    "StopReason",
+    "TimeLimitReached",
     "TracePoint",
     "UnsupportedGraph",
     "available",
     "get",
+    "optimality_tolerance",
     "register",
     "registered",
     "solve",
@@ -51,19 +74,49 @@ __all__ = [
 
 
 class Status(str, enum.Enum):
-    """How a run ended. ``OPTIMAL`` only when the optimum is proven."""
+    """What is known about the result, in OR-Tools' vocabulary (why the run stopped is
+    :class:`StopReason`, apart from it)."""
 
-    OPTIMAL = "OPTIMAL"  # proven optimal (energy == bound up to the stated tolerance)
-    FEASIBLE = "FEASIBLE"  # a feasible labeling, optimality not proven
-    CONVERGED = "CONVERGED"  # an iterative method reached its fixed point / tolerance
-    TIME_LIMIT = "TIME_LIMIT"  # stopped by the time limit, best labeling returned
-    ITERATION_LIMIT = "ITERATION_LIMIT"
-    STOPPED = "STOPPED"  # stopped by the callback
+    OPTIMAL = "OPTIMAL"  # proven: bound within optimality_tolerance of the energy
+    FEASIBLE = "FEASIBLE"  # a labeling of finite energy, optimality not proven
     INFEASIBLE = "INFEASIBLE"  # proven: no labeling satisfies the hard constraints
-    UNKNOWN = "UNKNOWN"  # no feasible labeling found, infeasibility not proven
+    UNKNOWN = "UNKNOWN"  # nothing feasible found, nothing proven
+    MODEL_INVALID = "MODEL_INVALID"  # the model itself is malformed (kept for OR-Tools parity)
 
     def __str__(self) -> str:
         return self.value
+
+
+class StopReason(str, enum.Enum):
+    """Why a run stopped."""
+
+    COMPLETED = "completed"  # the method ran to its end (proof, exhaustion, its own rule)
+    TIME_LIMIT = "time_limit"
+    ITERATION_LIMIT = "iteration_limit"
+    CONVERGED = "converged"  # an iterative method reached its fixed point / tolerance
+    CALLBACK = "callback"  # the callback asked to stop
+
+    def __str__(self) -> str:
+        return self.value
+
+
+#: ``OPTIMAL`` means ``energy - bound <= optimality_tolerance(energy, q)``: this absolute part,
+#: plus this relative part times ``|energy|``, plus twice the quantisation error ``q`` the
+#: solver reports in ``info["quantization_error"]`` (integer back-ends prove the optimum of the
+#: rounded energy; the true optimum is then within ``2 q``).
+OPTIMALITY_ABS_TOL = 1e-6
+OPTIMALITY_REL_TOL = 1e-9
+
+
+def optimality_tolerance(energy: float, quantization_error: float = 0.0) -> float:
+    """The one tolerance of an ``OPTIMAL`` claim: ``energy - bound`` may not exceed it."""
+    e = abs(float(energy)) if np.isfinite(energy) else 0.0
+    return OPTIMALITY_ABS_TOL + OPTIMALITY_REL_TOL * e + 2.0 * float(quantization_error)
+
+
+class TimeLimitReached(Exception):
+    """Raised by :meth:`Run.check_time` inside a solver; :meth:`Solver.solve` catches it and
+    returns the best labeling reported so far (never seen by callers)."""
 
 
 class SolverUnavailable(RuntimeError):
@@ -97,7 +150,8 @@ class SolveResult:
         A proven lower bound on the optimum, or None. ``inf`` when infeasibility is proven.
     status : Status
     wall_time : float
-        Seconds, including model building inside the solver.
+        Seconds from entry to return of ``solve()`` (parameter checks, compilation,
+        feasibility check, model building and search).
     solver : str
         Registry name.
     seed : int or None
@@ -107,7 +161,10 @@ class SolveResult:
     persistent : bool [n] or None
         Labels proven to belong to some optimal labeling (QPBO persistency), or None.
     info : mapping
-        Solver-specific extras (quantisation error, back-end status, penalty used, ...).
+        Solver-specific extras (quantisation error, back-end status, penalty used, ...);
+        ``info["contract"]`` lists what :meth:`Solver.solve` corrected, if anything.
+    stop_reason : StopReason
+        Why the run stopped.
     """
 
     labels: np.ndarray
@@ -121,6 +178,7 @@ class SolveResult:
     trace: tuple = ()
     persistent: np.ndarray | None = None
     info: Mapping[str, Any] = field(default_factory=dict)
+    stop_reason: StopReason = StopReason.COMPLETED
 
     @property
     def gap(self) -> float | None:
@@ -136,7 +194,7 @@ class SolveResult:
         return self.status == Status.OPTIMAL
 
     def to_dict(self) -> dict:
-        """JSON-friendly dict (keys energy, status, bound, wall_time, labels, ...)."""
+        """JSON-friendly dict (keys energy, status, stop_reason, bound, wall_time, labels, ...)."""
 
         def num(x):
             if x is None:
@@ -147,6 +205,7 @@ class SolveResult:
         return {
             "energy": num(self.energy),
             "status": self.status.value,
+            "stop_reason": self.stop_reason.value,
             "bound": num(self.bound),
             "wall_time": float(self.wall_time),
             "labels": [int(v) for v in self.labels],
@@ -169,6 +228,7 @@ class Outcome:
     """What :meth:`Solver._solve` returns; :meth:`Solver.solve` turns it into a SolveResult.
 
     ``energy`` is not part of it on purpose: the wrapper recomputes it from the graph.
+    ``stop_reason`` None lets the wrapper infer it (callback, time limit, else completed).
     """
 
     labels: np.ndarray
@@ -176,6 +236,7 @@ class Outcome:
     bound: float | None = None
     persistent: np.ndarray | None = None
     info: Mapping[str, Any] = field(default_factory=dict)
+    stop_reason: StopReason | None = None
 
 
 class Run:
@@ -186,14 +247,16 @@ class Run:
         graph: CompiledGraph,
         callback: Callable[[TracePoint], bool | None] | None,
         time_limit: float | None,
+        start: float | None = None,
     ) -> None:
         self.graph = graph
         self.callback = callback
         self.time_limit = time_limit
-        self.start = time.perf_counter()
+        self.start = time.perf_counter() if start is None else start
         self.trace: list[TracePoint] = []
         self.best_energy = np.inf
         self.best_bound: float | None = None
+        self.best_labels: np.ndarray | None = None
         self.stopped = False
 
     def elapsed(self) -> float:
@@ -209,6 +272,13 @@ class Run:
         left = self.time_left()
         return left is not None and left <= 0.0
 
+    def check_time(self) -> None:
+        """Raise :class:`TimeLimitReached` when the time limit has passed (poll it in long
+        loops: model building, sweeps); :meth:`Solver.solve` then returns the best labeling
+        reported so far."""
+        if self.time_limit is not None and self.elapsed() >= self.time_limit:
+            raise TimeLimitReached
+
     def report(
         self, labels=None, *, energy: float | None = None, bound: float | None = None
     ) -> bool:
@@ -216,11 +286,13 @@ class Run:
 
         Pass ``labels`` (energy is then computed by the graph) or an ``energy`` already
         computed from the graph. Returns True when the callback asked to stop; afterwards
-        :attr:`stopped` is True and the solver should return its best labeling with
-        ``Status.STOPPED``.
+        :attr:`stopped` is True and the solver should return its best labeling (the wrapper
+        sets ``stop_reason`` to ``callback``).
         """
         if labels is not None:
             energy = float(self.graph.energy(labels))
+            if energy < self.best_energy or self.best_labels is None:
+                self.best_labels = np.array(labels, dtype=np.int64).reshape(-1)
         if energy is not None and energy < self.best_energy:
             self.best_energy = float(energy)
         if bound is not None and (self.best_bound is None or bound > self.best_bound):
@@ -265,7 +337,8 @@ class Solver:
 
     # ---- scikit-learn style parameters ---------------------------------------------------
     @classmethod
-    def _param_names(cls) -> list[str]:
+    def param_names(cls) -> list[str]:
+        """The constructor's keyword hyper-parameters, in signature order."""
         sig = inspect.signature(cls.__init__)
         return [
             p.name
@@ -273,12 +346,54 @@ class Solver:
             if p.name != "self" and p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)
         ]
 
+    _param_names = param_names  # the old private name, kept for callers that use it
+
+    def validate_params(self) -> None:
+        """Raise ``ValueError`` naming the parameter and value when one is out of range.
+
+        One rule from the signature's defaults: ``time_limit`` and ``*_time_limit`` are None
+        or finite > 0 (seconds); a parameter whose default is a bool takes a bool; an int
+        default takes an integer >= 0 (``seed``: any integer); a float default (or None
+        default) takes a finite number >= 0. Subclasses extend it for tighter ranges.
+        """
+        sig = inspect.signature(type(self).__init__)
+        for k in self.param_names():
+            v = getattr(self, k)
+            d = sig.parameters[k].default
+            where = f"solver {self.name!r}: parameter {k}"
+            if k == "time_limit" or k.endswith("_time_limit"):
+                if v is None and (k == "time_limit" or d is None):
+                    continue
+                if (
+                    isinstance(v, bool)
+                    or not isinstance(v, numbers.Real)
+                    or not math.isfinite(float(v))
+                    or float(v) <= 0
+                ):
+                    raise ValueError(f"{where} must be a finite number of seconds > 0, got {v!r}")
+                continue
+            if isinstance(d, bool):
+                if not isinstance(v, (bool, np.bool_)):
+                    raise ValueError(f"{where} must be True or False, got {v!r}")
+            elif isinstance(d, numbers.Integral):
+                if isinstance(v, bool) or not isinstance(v, numbers.Integral):
+                    raise ValueError(f"{where} must be an integer, got {v!r}")
+                if k != "seed" and v < 0:
+                    raise ValueError(f"{where} must be >= 0, got {v!r}")
+            elif isinstance(d, float) or (d is None and isinstance(v, numbers.Real)):
+                if v is None and d is None:
+                    continue
+                if isinstance(v, bool) or not isinstance(v, numbers.Real):
+                    raise ValueError(f"{where} must be a number, got {v!r}")
+                if not math.isfinite(float(v)) or float(v) < 0:
+                    raise ValueError(f"{where} must be a finite number >= 0, got {v!r}")
+
     def get_params(self) -> dict[str, Any]:
         """The constructor's hyper-parameters and their current values."""
-        return {k: getattr(self, k) for k in self._param_names()}
+        return {k: getattr(self, k) for k in self.param_names()}
 
     def set_params(self, **params) -> Solver:
-        names = set(self._param_names())
+        names = set(self.param_names())
         for k, v in params.items():
             if k not in names:
                 raise TypeError(
@@ -335,7 +450,7 @@ class Solver:
         init=None,
         callback: Callable[[TracePoint], bool | None] | None = None,
     ) -> SolveResult:
-        """Solve ``graph``; see :class:`SolveResult`.
+        """Solve ``graph``; see :class:`SolveResult` and the module docstring's contract.
 
         Parameters
         ----------
@@ -344,31 +459,98 @@ class Solver:
             A starting labeling / hint (validated against the graph).
         callback : callable, optional
             Called with each :class:`TracePoint`; returning True asks the solver to stop.
+
+        Raises
+        ------
+        ValueError
+            A hyper-parameter out of range (the message names it and its value); a bad
+            ``init``. :class:`UnsupportedGraph` (a ``ValueError``) when the graph is out of the
+            solver's scope.
         """
+        t0 = time.perf_counter()  # the time limit counts from here
         if not self.is_available():
             raise SolverUnavailable(f"solver {self.name!r}: its back-end is not installed")
+        self.validate_params()
         g = _compiled(graph)
+        run = Run(g, callback, getattr(self, "time_limit", None), start=t0)
         self.check_supported(g)
         init_l = None if init is None else g.check_labels(init)[0]
         if init_l is not None and np.ndim(init) != 1:
             raise ValueError("init must be a single labeling of shape [n]")
-        run = Run(g, callback, getattr(self, "time_limit", None))
-        out = self._solve(g, init_l, run)
-        wall = run.elapsed()
+        from .feasibility import FeasibilityStatus, check
+
+        feas = check(g, init=init_l, time_limit=run.time_left(), seed=_seed(self))
+        if feas.status == FeasibilityStatus.INFEASIBLE:
+            x0 = np.zeros(g.n_variables, np.int64) if init_l is None else init_l
+            out = Outcome(
+                x0, Status.INFEASIBLE, bound=np.inf, stop_reason=StopReason.COMPLETED,
+                info={"feasibility_check": "INFEASIBLE"},
+            )
+        else:
+            try:
+                out = self._solve(g, init_l, run)
+            except TimeLimitReached:
+                out = _timed_out(g, run, init_l, feas.witness)
+        return self._finish(g, run, out, feas.witness)
+
+    def _finish(self, g: CompiledGraph, run: Run, out: Outcome, witness) -> SolveResult:
+        """Enforce the contract on ``out`` and build the result."""
+        notes: list[str] = []
+        info = dict(out.info)
         labels = np.array(out.labels, dtype=np.int64).reshape(-1)
         labels = g.check_labels(labels)[0].copy()
-        labels.setflags(write=False)
         energy = float(g.energy(labels))
         status = Status(out.status)
         bound = None if out.bound is None else float(out.bound)
+        if status != Status.INFEASIBLE and not np.isfinite(energy):
+            if witness is not None:
+                # the feasibility check found a feasible labeling: never return worse
+                labels, energy = witness.copy(), float(g.energy(witness))
+                notes.append(f"{status.value} with infinite energy: the feasibility check's "
+                             "labeling returned")
+                status = Status.FEASIBLE if status == Status.OPTIMAL else status
+            elif status in (Status.OPTIMAL, Status.FEASIBLE):
+                notes.append(f"{status.value} claimed with infinite energy: UNKNOWN")
+                status = Status.UNKNOWN
+        if status == Status.INFEASIBLE and np.isfinite(energy):
+            notes.append("INFEASIBLE claimed with a feasible labeling: FEASIBLE")
+            status, bound = Status.FEASIBLE, None
+        if status == Status.UNKNOWN and np.isfinite(energy):
+            status = Status.FEASIBLE  # a finite energy is a feasible labeling
         if status == Status.INFEASIBLE:
             bound = np.inf
-        elif bound is not None and bound > energy:
-            # a bound above the energy by rounding noise only is clamped; a larger excess is
-            # left for the conformance suite to catch
-            q = float(dict(out.info).get("quantization_error", 0.0))
-            if bound - energy <= 1e-6 * (1.0 + abs(energy)) + 2.0 * q:
-                bound = energy
+        else:
+            if run.best_bound is not None and np.isfinite(run.best_bound):
+                if bound is None or run.best_bound > bound:
+                    bound = run.best_bound  # every reported bound is a proven one
+            q = float(info.get("quantization_error", 0.0) or 0.0)
+            tol = optimality_tolerance(energy, q)
+            if bound is not None and np.isfinite(energy) and bound > energy:
+                if bound - energy <= tol:
+                    bound = energy  # rounding noise
+                else:
+                    notes.append(f"bound {bound!r} above the energy {energy!r}: dropped")
+                    info["bound_dropped"] = bound
+                    bound = None
+            if bound is not None and not np.isfinite(energy) and bound == np.inf:
+                bound = None  # infeasibility is not proven (status is not INFEASIBLE)
+            if status == Status.OPTIMAL and (bound is None or energy - bound > tol):
+                notes.append(
+                    f"OPTIMAL claimed with bound {bound!r} farther than {tol:.3g} from the "
+                    f"energy {energy!r}: FEASIBLE"
+                )
+                status = Status.FEASIBLE
+        stop = out.stop_reason
+        if stop is None:
+            if run.stopped:
+                stop = StopReason.CALLBACK
+            elif run.time_limit is not None and run.elapsed() >= run.time_limit:
+                stop = StopReason.TIME_LIMIT
+            else:
+                stop = StopReason.COMPLETED
+        stop = StopReason(stop)
+        if notes:
+            info["contract"] = notes
         last = run.trace[-1] if run.trace else None
         if last is None or last.energy != min(energy, run.best_energy) or last.bound != bound:
             run.report(energy=energy, bound=bound)
@@ -376,23 +558,41 @@ class Solver:
         if out.persistent is not None:
             pers = np.asarray(out.persistent, dtype=bool).copy()
             pers.setflags(write=False)
+        labels.setflags(write=False)
         seed = getattr(self, "seed", None)
         return SolveResult(
             labels=labels,
             energy=energy,
             bound=bound,
             status=status,
-            wall_time=wall,
+            wall_time=run.elapsed(),
             solver=self.name,
             seed=None if seed is None else int(seed),
             params=self.get_params(),
             trace=tuple(run.trace),
             persistent=pers,
-            info=dict(out.info),
+            info=info,
+            stop_reason=stop,
         )
 
     def _solve(self, graph: CompiledGraph, init: np.ndarray | None, run: Run) -> Outcome:
         raise NotImplementedError
+
+
+def _seed(solver) -> int:
+    seed = getattr(solver, "seed", 0)
+    return 0 if seed is None else int(seed)
+
+
+def _timed_out(g: CompiledGraph, run: Run, init, witness) -> Outcome:
+    """What a run stopped by :class:`TimeLimitReached` returns: the best labeling reported,
+    else the feasibility check's labeling, ``init`` or the unary argmin (the wrapper turns a
+    finite energy into FEASIBLE, an infinite one into UNKNOWN)."""
+    cands = [c for c in (run.best_labels, witness, init) if c is not None]
+    cands.append(g.unary_argmin())
+    best = min(cands, key=lambda c: float(g.energy(c)))
+    return Outcome(best, Status.FEASIBLE, bound=run.best_bound, stop_reason=StopReason.TIME_LIMIT,
+                   info={"timed_out": True})
 
 
 def _compiled(graph) -> CompiledGraph:

@@ -9,7 +9,7 @@ from factors import CompiledGraph
 from .base import Outcome, Run, Solver, Status, register
 from .message_passing import bp_arrays
 from .pairwise import ensure_feasible
-from .trws import mp_setup
+from .trws import mp_setup, stop_reason
 
 __all__ = ["BeliefPropagation"]
 
@@ -74,11 +74,13 @@ class BeliefPropagation(Solver):
             g, max_iter=self.max_iter, damping=self.damping, tol=self.tol,
             time_limit=run.time_left(), energy=energy, report=rep,
         )
-        x, infeasible = ensure_feasible(graph, p, x, unary, edges, tables, self.seed)
+        stop = stop_reason(run, conv)
+        x, infeasible = ensure_feasible(
+            graph, p, x, unary, edges, tables, self.seed, time_limit=run.time_left()
+        )
         if init is not None and graph.energy(init) < graph.energy(x):
             x = np.asarray(init)
         info = {"hard_constraints": "penalty+repair", "penalty": P} if p.has_hard else {}
         if infeasible:
             return Outcome(x, status=Status.INFEASIBLE, info=info)
-        status = Status.STOPPED if run.stopped else (Status.CONVERGED if conv else Status.ITERATION_LIMIT)
-        return Outcome(x, status=status, info=info)
+        return Outcome(x, status=Status.FEASIBLE, info=info, stop_reason=stop)

@@ -20,7 +20,7 @@ import numpy as np
 
 from factors import CompiledGraph
 
-from .base import Outcome, Run, Solver, Status, register
+from .base import Outcome, Run, Solver, Status, StopReason, register
 from .quantize import DEFAULT_RESOLUTION, quantize
 
 __all__ = ["CPSAT", "CpModelBuilder"]
@@ -36,6 +36,10 @@ class CpModelBuilder:
         Add the quantised energy as the objective (False: feasibility only).
     resolution : float
         Passed to :func:`solvers.quantize`.
+    check_time : callable, optional
+        Polled while building (e.g. :meth:`solvers.Run.check_time`, which raises when the
+        time limit has passed): the Python loops over factors are the slow part on large
+        multi-label models.
     """
 
     def __init__(
@@ -44,9 +48,11 @@ class CpModelBuilder:
         *,
         with_objective: bool = True,
         resolution: float = DEFAULT_RESOLUTION,
+        check_time=None,
     ) -> None:
         from ortools.sat.python import cp_model
 
+        self._check = check_time or (lambda: None)
         self.cp_model = cp_model
         self.graph = graph
         m = self.model = cp_model.CpModel()
@@ -123,6 +129,8 @@ class CpModelBuilder:
                     self._add_term(self.onehot[v][s], int(qU[v, s]))
         # pairwise
         for e in range(len(edges)):
+            if e % 256 == 0:
+                self._check()
             i, j = int(edges[e, 0]), int(edges[e, 1])
             ki, kj = int(ns[i]), int(ns[j])
             t = qP[e]
@@ -163,6 +171,8 @@ class CpModelBuilder:
         # higher order
         for grp, qt in zip(g.higher, qH, strict=True):
             for f in range(len(grp)):
+                if f % 16 == 0:
+                    self._check()
                 scope = grp.scopes[f]
                 shape = tuple(int(ns[v]) for v in scope)
                 ents = list(np.ndindex(*shape))
@@ -292,7 +302,7 @@ class CPSAT(Solver):
     def _solve(self, graph: CompiledGraph, init, run: Run) -> Outcome:
         from ortools.sat.python import cp_model
 
-        b = CpModelBuilder(graph, resolution=self.resolution)
+        b = CpModelBuilder(graph, resolution=self.resolution, check_time=run.check_time)
         if init is not None and self.use_hint:
             b.add_hint(init)
         solver = cp_model.CpSolver()
@@ -303,9 +313,11 @@ class CPSAT(Solver):
         p.log_search_progress = bool(self.log)
         if self.relative_gap:
             p.relative_gap_limit = float(self.relative_gap)
+        run.check_time()
         left = run.time_left()
         if left is not None:
-            p.max_time_in_seconds = max(left, 1e-3)
+            # what is left, less a margin for CP-SAT's start-up and the copy of the model
+            p.max_time_in_seconds = max(0.9 * left - 0.05, 1e-3)
         err = b.quantized.max_error
         build_time = run.elapsed()
 
@@ -331,24 +343,26 @@ class CPSAT(Solver):
             labels = b.labels(solver)
             bound = b.to_energy(solver.best_objective_bound) - err
             if st == cp_model.OPTIMAL:
-                status = Status.OPTIMAL
+                status, stop = Status.OPTIMAL, StopReason.COMPLETED
             elif run.stopped:
-                status = Status.STOPPED
+                status, stop = Status.FEASIBLE, StopReason.CALLBACK
             elif self.relative_gap:
-                status = Status.FEASIBLE
+                status, stop = Status.FEASIBLE, StopReason.COMPLETED
             else:
-                status = Status.TIME_LIMIT
-            return Outcome(labels, status, bound=bound, info=info)
+                status, stop = Status.FEASIBLE, StopReason.TIME_LIMIT
+            return Outcome(labels, status, bound=bound, info=info, stop_reason=stop)
         # no solution in time: the start (or unary argmin) made feasible, so the labels returned
         # never break a hard constraint the caller did not see broken
         fallback = init if init is not None else graph.unary_argmin()
-        if not graph.is_feasible(fallback):
+        left = run.time_left()
+        if not graph.is_feasible(fallback) and (left is None or left > 0.05):
             from .feasibility import RepairStatus, repair
 
-            fixed, rs = repair(graph, fallback, time_limit=self.repair_time_limit, seed=self.seed)
+            rtl = self.repair_time_limit if left is None else min(self.repair_time_limit, left)
+            fixed, rs = repair(graph, fallback, time_limit=rtl, seed=self.seed)
             info["repaired"] = rs.value
             if rs == RepairStatus.FEASIBLE:
                 fallback = fixed
-        return Outcome(
-            fallback, Status.TIME_LIMIT if left is not None else Status.UNKNOWN, info=info
-        )
+        # finite energy: FEASIBLE, else UNKNOWN (the wrapper decides from the energy)
+        return Outcome(fallback, Status.UNKNOWN, info=info,
+                       stop_reason=StopReason.TIME_LIMIT if run.time_limit is not None else None)

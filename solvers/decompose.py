@@ -14,10 +14,17 @@ import numpy as np
 
 from factors import CompiledGraph, FactorGraph
 
-from .base import Outcome, Run, Solver, Status, UnsupportedGraph, get, register
+from .base import Outcome, Run, Solver, Status, StopReason, UnsupportedGraph, get, register
 from .qpbo_kernel import component_members, components
 
-__all__ = ["Decompose", "graph_components", "subgraph", "combine_status"]
+__all__ = [
+    "Decompose",
+    "combine_status",
+    "combine_stop",
+    "graph_components",
+    "stated_error",
+    "subgraph",
+]
 
 
 def _links(graph: CompiledGraph) -> np.ndarray:
@@ -79,9 +86,17 @@ def subgraph(graph: CompiledGraph, nodes: np.ndarray) -> FactorGraph:
         if not len(hg):
             continue
         s = np.asarray(hg.scopes)
-        for f in np.flatnonzero(inside[s[:, 0]]):
-            sl = tuple(slice(0, int(graph.n_states[u])) for u in s[f])
-            g.add_factor(remap[s[f]].tolist(), hg.tables[f][sl])
+        sel = np.flatnonzero(inside[s[:, 0]])
+        if not len(sel):
+            continue
+        # batched per distinct table shape (usually one): a Python loop per factor is what
+        # made large higher-order graphs slow to split
+        shapes = graph.n_states[s[sel]]
+        ushape, inv = np.unique(shapes, axis=0, return_inverse=True)
+        for u, shp in enumerate(ushape):
+            rows = sel[inv.reshape(-1) == u]
+            sl = (slice(None),) + tuple(slice(0, int(k)) for k in shp)
+            g.add_factors(remap[s[rows]], hg.tables[rows][sl])
     for scopes, assign in graph.forbidden:
         s = np.asarray(scopes)
         if len(s):
@@ -101,15 +116,40 @@ def subgraph(graph: CompiledGraph, nodes: np.ndarray) -> FactorGraph:
 
 
 def combine_status(statuses: list[Status]) -> Status:
-    """OPTIMAL only if all are; INFEASIBLE if any is; else the weakest of the rest."""
+    """OPTIMAL only if all are; INFEASIBLE if any is; UNKNOWN if any is; else FEASIBLE."""
     if any(s == Status.INFEASIBLE for s in statuses):
         return Status.INFEASIBLE
     if all(s == Status.OPTIMAL for s in statuses):
         return Status.OPTIMAL
-    for s in (Status.UNKNOWN, Status.STOPPED, Status.TIME_LIMIT, Status.ITERATION_LIMIT):
-        if s in statuses:
-            return s
+    if any(s in (Status.UNKNOWN, Status.MODEL_INVALID) for s in statuses):
+        return Status.UNKNOWN
     return Status.FEASIBLE
+
+
+def stated_error(r) -> float:
+    """What a part contributes to the quantisation error a whole made of parts states.
+
+    Its own ``quantization_error`` plus, when it is OPTIMAL, half of whatever of its gap that
+    error does not cover (its slack within :func:`solvers.optimality_tolerance`): the parts'
+    errors and tolerances add up, and stating their sum is what lets OPTIMAL parts make an
+    OPTIMAL whole within the one tolerance.
+    """
+    q = float(r.info.get("quantization_error", 0.0) or 0.0)
+    if r.status == Status.OPTIMAL and r.bound is not None and np.isfinite(r.energy):
+        q += max(0.0, float(r.energy - r.bound) - 2.0 * q) / 2.0
+    return q
+
+
+def combine_stop(reasons: list[StopReason]) -> StopReason:
+    """The stop reason of a run made of parts: the first of callback, time limit, iteration
+    limit, converged found among the parts, else completed."""
+    for r in (
+        StopReason.CALLBACK, StopReason.TIME_LIMIT, StopReason.ITERATION_LIMIT,
+        StopReason.CONVERGED,
+    ):
+        if r in reasons:
+            return r
+    return StopReason.COMPLETED
 
 
 @register
@@ -174,16 +214,28 @@ class Decompose(Solver):
         k = len(subs)
         x = np.zeros(graph.n_variables, dtype=np.int64)
         bound = float(graph.constant)
-        statuses = []
+        statuses, stops = [], []
+        quant = 0.0
         persistent = np.zeros(graph.n_variables, dtype=bool)
+        x[:] = graph.unary_argmin() if init is None else init
         for nodes, sub in subs:
             p = dict(params)
-            if "time_limit" in cls._param_names() and run.time_left() is not None:
-                p["time_limit"] = max(run.time_left(), 1e-3)
+            left = run.time_left()
+            if left is not None:
+                if left <= 0.0 or "time_limit" not in cls.param_names():
+                    # out of time (or a component solver without a limit): the rest keep
+                    # their start labels, the bound is lost
+                    statuses.append(Status.UNKNOWN)
+                    stops.append(StopReason.TIME_LIMIT)
+                    bound = None
+                    break
+                p["time_limit"] = left
             s = cls(**p)
             r = s.solve(sub, init=None if init is None else np.asarray(init)[nodes])
             x[nodes] = r.labels
             statuses.append(r.status)
+            stops.append(r.stop_reason)
+            quant += stated_error(r)
             if r.persistent is not None:
                 persistent[nodes] = r.persistent
             elif r.status == Status.OPTIMAL:
@@ -192,5 +244,6 @@ class Decompose(Solver):
             if r.status == Status.INFEASIBLE:
                 break
         status = combine_status(statuses) if statuses else Status.OPTIMAL
-        info = {"components": int(k), "component_solver": self.solver}
-        return Outcome(x, status=status, bound=bound, persistent=persistent, info=info)
+        info = {"components": int(k), "component_solver": self.solver, "quantization_error": quant}
+        return Outcome(x, status=status, bound=bound, persistent=persistent, info=info,
+                       stop_reason=combine_stop(stops))

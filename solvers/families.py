@@ -22,7 +22,15 @@ from scipy.spatial import cKDTree
 
 from factors import FactorGraph
 
-__all__ = ["FAMILIES", "GeometricInstance", "chairs", "chairs_instance", "make", "random_graph"]
+__all__ = [
+    "FAMILIES",
+    "GeometricInstance",
+    "chairs",
+    "chairs_instance",
+    "make",
+    "random_graph",
+    "third_order",
+]
 
 
 @dataclass(frozen=True)
@@ -192,12 +200,52 @@ def random_graph(
     return g
 
 
+def third_order(
+    n: int,
+    seed: int = 0,
+    *,
+    n_states: int = 7,
+    degree: float = 2.0,
+    triples_per_variable: float = 1.0,
+    scale: float = 1.0,
+) -> FactorGraph:
+    """A random multi-label third-order graph: unaries, pairs and ternary tables.
+
+    ``n`` variables of ``n_states`` labels; ``round(degree * n / 2)`` random pairs and
+    ``round(triples_per_variable * n)`` random triples (distinct variables), every table entry
+    drawn from ``N(0, scale)``. The time-limit benchmark of issue 15 uses ``third_order(800)``
+    (800 variables, 7 labels, seed 0).
+
+    Examples
+    --------
+    >>> g = third_order(50, 0).compile()
+    >>> g.n_variables, g.max_states, g.max_arity
+    (50, 7, 3)
+    """
+    rng = np.random.default_rng(seed)
+    K = int(n_states)
+    g = FactorGraph()
+    v = g.add_variables(n, K)
+    g.add_unaries(v, rng.normal(0.0, scale, size=(n, K)))
+    m = int(round(degree * n / 2))
+    if n >= 2 and m:
+        e = rng.integers(0, n, size=(m, 2))
+        e = np.unique(np.sort(e[e[:, 0] != e[:, 1]], axis=1), axis=0)
+        g.add_pairwise(e, rng.normal(0.0, scale, size=(len(e), K, K)))
+    t = int(round(triples_per_variable * n))
+    if n >= 3 and t:
+        # three distinct variables per triple: a random permutation prefix per row
+        sc = np.argsort(rng.random((t, n)), axis=1)[:, :3]
+        g.add_factors(sc, rng.normal(0.0, scale, size=(t, K, K, K)))
+    return g
+
+
 #: Family name -> ``f(size, seed, **kw) -> FactorGraph``.
-FAMILIES = {"chairs": chairs, "random": random_graph}
+FAMILIES = {"chairs": chairs, "random": random_graph, "third_order": third_order}
 
 
 def make(family: str, size: int, seed: int = 0, **kw) -> FactorGraph:
-    """Instance ``size`` of a named family (``"chairs"`` or ``"random"``)."""
+    """Instance ``size`` of a named family (``"chairs"``, ``"random"`` or ``"third_order"``)."""
     try:
         f = FAMILIES[family]
     except KeyError:

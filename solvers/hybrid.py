@@ -26,8 +26,8 @@ import numpy as np
 
 from factors import CompiledGraph, FactorGraph
 
-from .base import Outcome, Run, Solver, Status, get, register, registered
-from .decompose import combine_status, graph_components, subgraph
+from .base import Outcome, Run, Solver, Status, StopReason, get, register, registered
+from .decompose import combine_status, combine_stop, graph_components, stated_error, subgraph
 from .elimination import TooWide, eliminate, elimination_order, graph_tables
 from .local_search import icm_arrays, tabu_arrays
 from .pairwise import pairwise_problem, penalised
@@ -96,7 +96,7 @@ def solve_binary_component(u, e, t, hv, hs, *, max_width, milp_max_size, time_li
         params = {"time_limit": time_limit, "num_workers": 1, "linearization_level": 2, "seed": seed}
         params.update(cpsat_params or {})
     cls = get(name)
-    params = {k: v for k, v in params.items() if k in cls._param_names()}
+    params = {k: v for k, v in params.items() if k in cls.param_names()}
     r = cls(**params).solve(cg, init=hint)
     return np.asarray(r.labels), (r.bound if r.bound is not None else -np.inf), r.status, name
 
@@ -238,14 +238,18 @@ class Hybrid(Solver):
             if not p.has_hard:
                 run.report(energy=const + float(comp_e.sum()), bound=red.bound)
         use_report = not p.has_hard
+        timed_out = False
         for c in todo:
+            if run.out_of_time():
+                timed_out = True  # the rest keep the ICM completion
+                break
             nodes, cu, ce, ct, chv, chs = task(c)
             if len(nodes) == 1 and not len(chv):
                 xc, b, st, meth = np.array([int(np.argmin(cu[0]))]), float(cu[0].min()), Status.OPTIMAL, "trivial"
             else:
                 xc, b, st, meth = solve_binary_component(
                     cu, ce, ct, chv, chs, max_width=self.max_width,
-                    milp_max_size=self.milp_max_size, time_limit=run.time_left(), seed=self.seed,
+                    milp_max_size=self.milp_max_size, time_limit=_left(run), seed=self.seed,
                 )
             done[c] = (xc, b, st, meth)
             x[idx[nodes]] = xc
@@ -263,37 +267,55 @@ class Hybrid(Solver):
                     nodes, cu, ce, ct, chv, chs = task(c)
                     done[c] = solve_binary_component(
                         cu, ce, ct, chv, chs, max_width=self.max_width,
-                        milp_max_size=self.milp_max_size, time_limit=run.time_left(), seed=self.seed,
+                        milp_max_size=self.milp_max_size, time_limit=_left(run), seed=self.seed,
                     )
                 x[idx[order[starts[c] : starts[c + 1]]]] = done[c][0]
             info["worker_components"] = len(got)
             if use_report:
                 run.report(x)
+        slack = 0.0
         for c in sorted(done):
-            _, b, st, meth = done[c]
+            xc, b, st, meth = done[c]
             statuses.append(st)
             methods[meth] = methods.get(meth, 0) + 1
             comp_bound += b
+            if st == Status.OPTIMAL and meth in ("milp", "cpsat"):
+                # a MILP / CP-SAT proof leaves a gap within its own tolerance: carried into
+                # the stated error so the whole's OPTIMAL meets optimality_tolerance
+                _, cu, ce, ct, _, _ = task(c)
+                slack += max(0.0, _component_energy(cu, ce, ct, np.asarray(xc)) - b)
         if len(done) < k and not any(st == Status.INFEASIBLE for st in statuses):
-            statuses.append(Status.UNKNOWN)  # cannot happen: every component is solved
+            statuses.append(Status.UNKNOWN)  # only when out of time: components left unsolved
         status = combine_status(statuses) if statuses else Status.OPTIMAL
+        if status == Status.UNKNOWN and timed_out:
+            status = Status.FEASIBLE  # the wrapper makes it UNKNOWN if the energy is infinite
         info.update(components=int(k), largest_component=int(sizes.max()) if k else 0, methods=methods)
-        q2 = 2.0 * red.quant_error
+        info["quantization_error"] = red.quant_error + slack / 2.0
+        q2 = 2.0 * info["quantization_error"]
         if status == Status.OPTIMAL:
             bound = float(graph.energy(x)) - q2
         elif status == Status.INFEASIBLE:
             bound = np.inf
         else:
-            bound = max(red.bound, const + comp_bound - q2)
-        return Outcome(x, status=status, bound=bound, persistent=red.fixed.copy(), info=info)
+            bound = red.bound if len(done) < k else max(red.bound, const + comp_bound - q2)
+        stop = StopReason.TIME_LIMIT if timed_out else None
+        return Outcome(x, status=status, bound=bound, persistent=red.fixed.copy(), info=info,
+                       stop_reason=stop)
 
     def _general(self, graph: CompiledGraph, init, run: Run) -> Outcome:
         k, lab = graph_components(graph)
         order, starts = component_members(k, lab)
         x = np.zeros(graph.n_variables, dtype=np.int64)
         bound = float(graph.constant)
-        statuses, methods = [], {}
+        statuses, methods, stops = [], {}, []
+        quant = 0.0
+        x[:] = graph.unary_argmin() if init is None else init
         for c in range(k):
+            if run.out_of_time():
+                statuses.append(Status.UNKNOWN)
+                stops.append(StopReason.TIME_LIMIT)
+                bound = None
+                break
             nodes = order[starts[c] : starts[c + 1]]
             sub = subgraph(graph, nodes).compile()
             try:
@@ -301,9 +323,11 @@ class Hybrid(Solver):
                 st = Status.OPTIMAL if np.isfinite(val) else Status.INFEASIBLE
                 b, meth = (val if np.isfinite(val) else np.inf), "elimination"
             except TooWide:
-                params = {"time_limit": run.time_left(), "num_workers": 1, "linearization_level": 2, "seed": self.seed}
+                params = {"time_limit": _left(run), "num_workers": 1, "linearization_level": 2, "seed": self.seed}
                 r = get("cpsat")(**params).solve(sub, init=None if init is None else np.asarray(init)[nodes])
                 lx, st, b, meth = r.labels, r.status, r.bound, "cpsat"
+                stops.append(r.stop_reason)
+                quant += stated_error(r)
             x[nodes] = lx
             statuses.append(st)
             methods[meth] = methods.get(meth, 0) + 1
@@ -313,7 +337,16 @@ class Hybrid(Solver):
         status = combine_status(statuses) if statuses else Status.OPTIMAL
         if status == Status.INFEASIBLE:
             bound = np.inf
-        return Outcome(x, status=status, bound=bound, info={"components": int(k), "methods": methods})
+        elif status == Status.UNKNOWN:
+            status = Status.FEASIBLE  # the wrapper makes it UNKNOWN if the energy is infinite
+        info = {"components": int(k), "methods": methods, "quantization_error": quant}
+        return Outcome(x, status=status, bound=bound, info=info, stop_reason=combine_stop(stops))
+
+
+def _left(run: Run) -> float | None:
+    """Seconds left for a nested solver (a strictly positive limit, or None)."""
+    left = run.time_left()
+    return None if left is None else max(left, 1e-3)
 
 
 def _component_energy(cu, ce, ct, xc) -> float:

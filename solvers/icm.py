@@ -15,7 +15,7 @@ import scipy.sparse as sp
 
 from factors import CompiledGraph
 
-from .base import Outcome, Run, Solver, Status, register
+from .base import Outcome, Run, Solver, Status, StopReason, register
 from .feasibility import RepairStatus, repair
 
 __all__ = ["ICM", "color_classes"]
@@ -119,7 +119,7 @@ class ICM(Solver):
             and all(sc.shape[1] <= 2 for sc, _ in graph.forbidden)
         )
         engine = _BinaryICMEngine(graph, self.seed) if binary else _ICMEngine(graph, self.seed)
-        best, best_key, sweeps, status = None, None, 0, Status.CONVERGED
+        best, best_key, sweeps, stop = None, None, 0, StopReason.CONVERGED
         for tag, x0 in inits:
             x, it, conv = engine.run(x0, self.max_iter, run)
             sweeps += it
@@ -128,9 +128,9 @@ class ICM(Solver):
                 best, best_key, best_tag = x, key, tag
                 run.report(energy=float(graph.energy(x)))
             if not conv:
-                status = Status.TIME_LIMIT if run.out_of_time() else Status.ITERATION_LIMIT
+                stop = StopReason.TIME_LIMIT if run.out_of_time() else StopReason.ITERATION_LIMIT
             if run.stopped:
-                status = Status.STOPPED
+                stop = StopReason.CALLBACK
             if run.out_of_time() or run.stopped:
                 break
         info = {
@@ -140,14 +140,18 @@ class ICM(Solver):
             "binary_fast_path": binary,
         }
         if best_key[0] > 0:
-            fixed, rs = repair(graph, best, time_limit=self.repair_time_limit, seed=self.seed)
+            left = run.time_left()
+            rtl = self.repair_time_limit if left is None else min(self.repair_time_limit, left)
+            if rtl <= 0:
+                return Outcome(best, Status.UNKNOWN, info=info, stop_reason=StopReason.TIME_LIMIT)
+            fixed, rs = repair(graph, best, time_limit=rtl, seed=self.seed)
             info["repaired"] = rs.value
             if rs == RepairStatus.INFEASIBLE:
-                return Outcome(best, Status.INFEASIBLE, info=info)
+                return Outcome(best, Status.INFEASIBLE, info=info, stop_reason=StopReason.COMPLETED)
             if rs == RepairStatus.UNKNOWN:
-                return Outcome(best, Status.UNKNOWN, info=info)
+                return Outcome(best, Status.UNKNOWN, info=info, stop_reason=stop)
             best, _, _ = engine.run(fixed, self.max_iter, run)
-        return Outcome(best, status, info=info)
+        return Outcome(best, Status.FEASIBLE, info=info, stop_reason=stop)
 
 
 class _ICMEngine:

@@ -332,12 +332,13 @@ class TabuSearch(Solver):
             seed=self.seed,
             report=rep,
         )
-        x, infeasible = ensure_feasible(graph, p, x, unary, edges, tables, self.seed)
+        x, infeasible = ensure_feasible(
+            graph, p, x, unary, edges, tables, self.seed, time_limit=run.time_left()
+        )
         info = {"hard_constraints": "penalty+repair", "penalty": P} if p.has_hard else {}
         if infeasible:
             return Outcome(x, status=Status.INFEASIBLE, info=info)
-        status = Status.STOPPED if run.stopped else Status.FEASIBLE
-        return Outcome(x, status=status, info=info)
+        return Outcome(x, status=Status.FEASIBLE, info=info)
 
 
 def start_labels(graph, p, unary, edges, tables, init, method: str, seed: int) -> np.ndarray:

@@ -19,7 +19,7 @@ from scipy.optimize import Bounds, LinearConstraint, milp
 
 from factors import CompiledGraph, FactorGraph
 
-from .base import Outcome, Run, Solver, Status, register
+from .base import Outcome, Run, Solver, Status, StopReason, register
 
 __all__ = ["LPRelaxation", "LocalPolytope", "MILP", "lp_relaxation"]
 
@@ -37,8 +37,9 @@ class LocalPolytope:
         1 on variable-indicator columns.
     """
 
-    def __init__(self, g: CompiledGraph) -> None:
+    def __init__(self, g: CompiledGraph, check_time=None) -> None:
         self.g = g
+        self._check = check_time or (lambda: None)  # polled in the per-factor loops
         n, ns = g.n_variables, g.n_states
         self._rows: list[np.ndarray] = []
         self._cols: list[np.ndarray] = []
@@ -182,7 +183,9 @@ class LocalPolytope:
                 )
         gen = np.flatnonzero((ki >= 2) & (kj >= 2) & ((ki > 2) | (kj > 2)))
         entry_cols, mv, ms = [], [], []
-        for e in gen:
+        for c, e in enumerate(gen):
+            if c % 64 == 0:
+                self._check()
             i, j = E[e]
             Ki, Kj = int(ki[e]), int(kj[e])
             cols = self._new_cols(P[e, :Ki, :Kj].reshape(-1)).reshape(Ki, Kj)
@@ -202,6 +205,8 @@ class LocalPolytope:
         entry_cols, mv, ms = [], [], []
         for grp in g.higher:
             for f in range(len(grp)):
+                if f % 16 == 0:
+                    self._check()
                 scope = grp.scopes[f]
                 shape = tuple(int(k) for k in ns[scope])
                 sub = grp.tables[(f,) + tuple(slice(0, k) for k in shape)]
@@ -320,7 +325,8 @@ class MILP(Solver):
         self.seed = seed
 
     def _solve(self, graph: CompiledGraph, init, run: Run) -> Outcome:
-        lp = LocalPolytope(graph)
+        lp = LocalPolytope(graph, check_time=run.check_time)
+        run.check_time()
         info = {"columns": lp.m, "rows": lp.n_rows, "build_time": run.elapsed()}
         if lp.m == 0:  # nothing to choose: every variable has one state
             x = np.zeros(graph.n_variables, np.int64)
@@ -328,7 +334,23 @@ class MILP(Solver):
             if not np.isfinite(e):
                 return Outcome(x, Status.INFEASIBLE, info=info)
             return Outcome(x, Status.OPTIMAL, bound=e, info=info)
-        res = _run_highs(lp, True, run.time_left(), self.relative_gap, None)
+        left = run.time_left()
+        if left is None:
+            res = _run_highs(lp, True, None, self.relative_gap, None)
+        else:
+            # HiGHS overruns its own limit by seconds on large models (presolve, the LP of
+            # the root): with a limit it runs in a child killed at the deadline
+            from .child import ChildFailed, ChildTimeout, call_in_child
+
+            try:
+                res = call_in_child(
+                    _run_highs, (lp, True, max(0.8 * left - 0.05, 1e-3), self.relative_gap, None),
+                    timeout=max(0.0, left - 0.1),
+                )
+            except (ChildTimeout, ChildFailed) as exc:
+                fb = init if init is not None else graph.unary_argmin()
+                info["child"] = str(exc)
+                return Outcome(fb, Status.UNKNOWN, info=info, stop_reason=StopReason.TIME_LIMIT)
         info["highs_status"] = int(res.status)
         info["highs_message"] = str(res.message)
         bound = getattr(res, "mip_dual_bound", None)
@@ -337,8 +359,8 @@ class MILP(Solver):
             return Outcome(np.zeros(graph.n_variables, np.int64), Status.INFEASIBLE, info=info)
         if res.x is None:
             fb = init if init is not None else graph.unary_argmin()
-            st = Status.TIME_LIMIT if res.status == 1 else Status.UNKNOWN
-            return Outcome(fb, st, bound=bound, info=info)
+            stop = StopReason.TIME_LIMIT if res.status == 1 else StopReason.COMPLETED
+            return Outcome(fb, Status.UNKNOWN, bound=bound, info=info, stop_reason=stop)
         labels = lp.labels(res.x)
         if res.status == 0:
             st = Status.OPTIMAL if self.relative_gap == 0.0 else Status.FEASIBLE
@@ -346,4 +368,5 @@ class MILP(Solver):
                 # HiGHS stops at its absolute gap tolerance (1e-6); report its dual bound
                 bound = min(bound, float(res.fun + lp.offset)) if bound is not None else None
             return Outcome(labels, st, bound=bound, info=info)
-        return Outcome(labels, Status.TIME_LIMIT, bound=bound, info=info)
+        stop = StopReason.TIME_LIMIT if res.status == 1 else StopReason.COMPLETED
+        return Outcome(labels, Status.FEASIBLE, bound=bound, info=info, stop_reason=stop)

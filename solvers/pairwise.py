@@ -177,8 +177,12 @@ def repair(
     return x
 
 
-def ensure_feasible(graph: CompiledGraph, p: PairwiseProblem, x, unary, edges, tables, seed: int = 0):
-    """Repair ``x`` (ICM on the penalised energy, then CP-SAT's nearest feasible labelling).
+def ensure_feasible(
+    graph: CompiledGraph, p: PairwiseProblem, x, unary, edges, tables, seed: int = 0,
+    time_limit: float | None = None,
+):
+    """Repair ``x`` (ICM on the penalised energy, then CP-SAT's nearest feasible labelling
+    within ``time_limit`` seconds, default 10; skipped when it is <= 0).
 
     Returns ``(labels, infeasible)``; ``infeasible`` is True when CP-SAT proved that no
     labelling satisfies the hard constraints.
@@ -192,5 +196,7 @@ def ensure_feasible(graph: CompiledGraph, p: PairwiseProblem, x, unary, edges, t
     from .feasibility import RepairStatus
     from .feasibility import repair as cp_repair
 
-    y, st = cp_repair(graph, x, seed=seed)
+    if time_limit is not None and time_limit <= 0:
+        return x, False
+    y, st = cp_repair(graph, x, seed=seed, time_limit=10.0 if time_limit is None else min(10.0, time_limit))
     return np.asarray(y, dtype=np.int64), st == RepairStatus.INFEASIBLE

@@ -99,81 +99,104 @@ def probe(
 
     if method not in ("sequential", "batch"):
         raise ValueError(f"probe method must be 'sequential' or 'batch', got {method!r}")
-    if method == "batch":
-        return _probe_batch(red, rounds=rounds, time_limit=time_limit, batch_edges=batch_edges)
     t0 = time.perf_counter()
+
+    def out_of_time() -> bool:
+        return time_limit is not None and time.perf_counter() - t0 > time_limit
+
+    # one loop for both methods: rounds over the residual's components; the method only
+    # decides how a component's variables are probed (both return fixings over its nodes)
     total = 0
     for _ in range(rounds):
         gained = 0
-        u, e, t, hv, hs, const, idx, broken = red.residual()
+        res = red.residual()
+        u, e, t, hv, hs, const, idx, broken = res
         if broken or len(idx) == 0:
             break
         conn = np.concatenate([e, hv[hv[:, 0] != hv[:, 1]]]) if len(hv) else e
         k, lab = components(len(idx), conn)
         order, starts = component_members(k, lab)
+        if method == "batch":
+            pos = np.empty(len(idx), dtype=np.int64)
+            pos[order] = np.arange(len(idx)) - np.repeat(starts[:-1], np.diff(starts))
+            elab = lab[e[:, 0]] if len(e) else np.zeros(0, np.int64)
+            hlab = lab[hv[:, 0]] if len(hv) else np.zeros(0, np.int64)
         for c in range(k):
             nodes = order[starts[c] : starts[c + 1]]
             if len(nodes) < 2:
                 continue
-            sel = np.zeros(len(idx), dtype=bool)
-            sel[nodes] = True
-            # the component alone: condition everything else away (it is disconnected)
-            cu, ce, ct, cc, cidx = condition(u, e, t, ~sel, np.zeros(len(idx), np.int64))
-            chv, chs, _ = condition_hard((hv, hs), ~sel, np.zeros(len(idx), np.int64))
-            other = const + _min_rest(u, e, t, hv, hs, sel)
-            fixed_c = np.zeros(len(cidx), dtype=bool)
-            vals_c = np.zeros(len(cidx), dtype=np.int64)
-            for v in range(len(cidx)):
-                if fixed_c[v]:
-                    continue
-                if time_limit is not None and time.perf_counter() - t0 > time_limit:
-                    return total + gained
-                branch = []
-                for a in (0, 1):
-                    f = fixed_c.copy()
-                    f[v] = True
-                    val = vals_c.copy()
-                    val[v] = a
-                    bu, be, bt, bc, bidx = condition(cu, ce, ct, f, val)
-                    bhv, bhs, bro = condition_hard((chv, chs), f, val)
-                    if bro:
-                        branch.append(None)
-                        continue
-                    rd = roof_dual(bu, be, bt, hard=(bhv, bhs), scale=red.scale)
-                    if not np.isfinite(rd.bound):
-                        branch.append(None)
-                        continue
-                    lab_full = np.full(len(cidx), -1, dtype=np.int64)
-                    lab_full[f] = val[f]
-                    lab_full[bidx] = rd.labels
-                    branch.append((lab_full, rd.bound + bc))
-                b0, b1 = branch
-                newly = np.zeros(len(cidx), dtype=bool)
-                newval = np.zeros(len(cidx), dtype=np.int64)
-                comp_upper = upper - other
-                margin = 2.0 * red.quant_error + 1e-9
-                if b0 is not None and b0[1] > comp_upper + margin:
-                    b0 = None
-                if b1 is not None and b1[1] > comp_upper + margin:
-                    b1 = None
-                if b0 is None and b1 is None:
-                    continue  # cannot happen with a valid upper bound; stay safe
-                if b0 is None or b1 is None:
-                    lab_b = (b1 if b0 is None else b0)[0]
-                    newly = (lab_b >= 0) & ~fixed_c
-                    newval = np.maximum(lab_b, 0)
-                else:
-                    agree = (b0[0] == b1[0]) & (b0[0] >= 0) & ~fixed_c
-                    newly, newval = agree, np.maximum(b0[0], 0)
-                if newly.any():
-                    fixed_c |= newly
-                    vals_c[newly] = newval[newly]
+            if method == "batch":
+                fixed_c, vals_c = _probe_component_batch(
+                    red, res, nodes, pos, elab == c, hlab == c, batch_edges, out_of_time
+                )
+            else:
+                fixed_c, vals_c = _probe_component_sequential(red, res, nodes, upper, out_of_time)
             if fixed_c.any():
-                gained += _fix(red, idx[cidx[fixed_c]], vals_c[fixed_c])
+                gained += _fix(red, idx[nodes[fixed_c]], vals_c[fixed_c])
+            if out_of_time():
+                return total + gained
         total += gained
         if gained == 0:
             break
     return total
+
+
+def _probe_component_sequential(red: Reduction, res, nodes, upper, out_of_time):
+    """Sequential probing of one residual component (weak persistencies, conditioning as it
+    goes); fixings over ``nodes``."""
+    u, e, t, hv, hs, const, idx, _ = res
+    sel = np.zeros(len(idx), dtype=bool)
+    sel[nodes] = True
+    # the component alone: condition everything else away (it is disconnected)
+    cu, ce, ct, cc, cidx = condition(u, e, t, ~sel, np.zeros(len(idx), np.int64))
+    chv, chs, _ = condition_hard((hv, hs), ~sel, np.zeros(len(idx), np.int64))
+    other = const + _min_rest(u, e, t, hv, hs, sel)
+    fixed_c = np.zeros(len(cidx), dtype=bool)
+    vals_c = np.zeros(len(cidx), dtype=np.int64)
+    comp_upper = upper - other
+    margin = 2.0 * red.quant_error + 1e-9
+    for v in range(len(cidx)):
+        if fixed_c[v]:
+            continue
+        if out_of_time():
+            break
+        branch = []
+        for a in (0, 1):
+            f = fixed_c.copy()
+            f[v] = True
+            val = vals_c.copy()
+            val[v] = a
+            bu, be, bt, bc, bidx = condition(cu, ce, ct, f, val)
+            bhv, bhs, bro = condition_hard((chv, chs), f, val)
+            if bro:
+                branch.append(None)
+                continue
+            rd = roof_dual(bu, be, bt, hard=(bhv, bhs), scale=red.scale)
+            if not np.isfinite(rd.bound):
+                branch.append(None)
+                continue
+            lab_full = np.full(len(cidx), -1, dtype=np.int64)
+            lab_full[f] = val[f]
+            lab_full[bidx] = rd.labels
+            branch.append((lab_full, rd.bound + bc))
+        b0, b1 = branch
+        if b0 is not None and b0[1] > comp_upper + margin:
+            b0 = None
+        if b1 is not None and b1[1] > comp_upper + margin:
+            b1 = None
+        if b0 is None and b1 is None:
+            continue  # cannot happen with a valid upper bound; stay safe
+        if b0 is None or b1 is None:
+            lab_b = (b1 if b0 is None else b0)[0]
+            newly = (lab_b >= 0) & ~fixed_c
+            newval = np.maximum(lab_b, 0)
+        else:
+            newly = (b0[0] == b1[0]) & (b0[0] >= 0) & ~fixed_c
+            newval = np.maximum(b0[0], 0)
+        if newly.any():
+            fixed_c |= newly
+            vals_c[newly] = newval[newly]
+    return fixed_c, vals_c
 
 
 def _fix(red: Reduction, orig: np.ndarray, vals: np.ndarray) -> int:
@@ -183,77 +206,55 @@ def _fix(red: Reduction, orig: np.ndarray, vals: np.ndarray) -> int:
     return len(orig)
 
 
-def _probe_batch(red: Reduction, *, rounds: int, time_limit: float | None, batch_edges: int) -> int:
-    import time
-
-    t0 = time.perf_counter()
-    total = 0
-    for _ in range(rounds):
-        gained = 0
-        u, e, t, hv, hs, const, idx, broken = red.residual()
-        if broken or len(idx) == 0:
+def _probe_component_batch(red: Reduction, res, nodes, pos, emask, hmask, batch_edges, out_of_time):
+    """Batch probing of one residual component: its free variables probed together on
+    stacked copies, strong persistencies only; fixings over ``nodes``."""
+    u, e, t, hv, hs = res[:5]
+    m = len(nodes)
+    es = np.flatnonzero(emask)
+    hsel = np.flatnonzero(hmask)
+    cu, ce, ct = u[nodes], pos[e[es]], t[es]
+    chv, chs = pos[hv[hsel]], hs[hsel]
+    fixed_c = np.zeros(m, dtype=bool)
+    vals_c = np.zeros(m, dtype=np.int64)
+    step = max(1, batch_edges // (2 * (len(ce) + len(chv) + 1)))
+    lo = 0
+    while lo < m:
+        if out_of_time():
             break
-        conn = np.concatenate([e, hv[hv[:, 0] != hv[:, 1]]]) if len(hv) else e
-        k, lab = components(len(idx), conn)
-        order, starts = component_members(k, lab)
-        pos = np.empty(len(idx), dtype=np.int64)
-        pos[order] = np.arange(len(idx)) - np.repeat(starts[:-1], np.diff(starts))
-        elab = lab[e[:, 0]] if len(e) else np.zeros(0, np.int64)
-        hlab = lab[hv[:, 0]] if len(hv) else np.zeros(0, np.int64)
-        for c in range(k):
-            nodes = order[starts[c] : starts[c + 1]]
-            m = len(nodes)
-            if m < 2:
-                continue
-            es = np.flatnonzero(elab == c)
-            hsel = np.flatnonzero(hlab == c)
-            cu, ce, ct = u[nodes], pos[e[es]], t[es]
-            chv, chs = pos[hv[hsel]], hs[hsel]
-            fixed_c = np.zeros(m, dtype=bool)
-            vals_c = np.zeros(m, dtype=np.int64)
-            step = max(1, batch_edges // (2 * (len(ce) + len(chv) + 1)))
-            lo = 0
-            while lo < m:
-                if time_limit is not None and time.perf_counter() - t0 > time_limit:
-                    break
-                probes = np.arange(lo, min(m, lo + step))
-                C = 2 * len(probes)
-                off = np.arange(C, dtype=np.int64) * m
-                bu = np.tile(cu, (C, 1))
-                be = (ce[None] + off[:, None, None]).reshape(-1, 2)
-                bt = np.tile(ct, (C, 1, 1))
-                a = np.tile([0, 1], len(probes))
-                w = np.repeat(probes, 2) + off
-                fv = np.stack([w, w], 1)
-                fs = np.stack([1 - a, 1 - a], 1)  # forbid the other value: v = a in copy
-                bhv = np.concatenate([(chv[None] + off[:, None, None]).reshape(-1, 2), fv])
-                bhs = np.concatenate([np.tile(chs, (C, 1)), fs])
-                try:
-                    rd = roof_dual(bu, be, bt, hard=(bhv, bhs), scale=red.scale, weak=False)
-                except ValueError:  # the copies' capacities overflow 32 bits: fewer copies
-                    if step == 1:
-                        raise
-                    step = max(1, step // 2)
-                    continue
-                lo += len(probes)
-                if not np.isfinite(rd.bound):
-                    continue  # some branch is infeasible: leave these to sequential probing
-                L = rd.labels.reshape(C, m).astype(np.int64)
-                L0, L1 = L[0::2], L[1::2]
-                agree = (L0 == L1) & (L0 >= 0)
-                newly = agree.any(axis=0) & ~fixed_c
-                if newly.any():
-                    val = np.where(agree, L0, -1).max(axis=0)
-                    conflict = (np.where(agree, L0, 2).min(axis=0) != val) & newly
-                    newly &= ~conflict  # cannot happen (strong persistencies); stay safe
-                    fixed_c |= newly
-                    vals_c[newly] = val[newly]
-            if fixed_c.any():
-                gained += _fix(red, idx[nodes[fixed_c]], vals_c[fixed_c])
-        total += gained
-        if gained == 0:
-            break
-    return total
+        probes = np.arange(lo, min(m, lo + step))
+        C = 2 * len(probes)
+        off = np.arange(C, dtype=np.int64) * m
+        bu = np.tile(cu, (C, 1))
+        be = (ce[None] + off[:, None, None]).reshape(-1, 2)
+        bt = np.tile(ct, (C, 1, 1))
+        a = np.tile([0, 1], len(probes))
+        w = np.repeat(probes, 2) + off
+        fv = np.stack([w, w], 1)
+        fs = np.stack([1 - a, 1 - a], 1)  # forbid the other value: v = a in copy
+        bhv = np.concatenate([(chv[None] + off[:, None, None]).reshape(-1, 2), fv])
+        bhs = np.concatenate([np.tile(chs, (C, 1)), fs])
+        try:
+            rd = roof_dual(bu, be, bt, hard=(bhv, bhs), scale=red.scale, weak=False, rescale=False)
+        except ValueError:  # the copies' capacities overflow 32 bits: fewer copies
+            if step == 1:
+                raise
+            step = max(1, step // 2)
+            continue
+        lo += len(probes)
+        if not np.isfinite(rd.bound):
+            continue  # some branch is infeasible: leave these to sequential probing
+        L = rd.labels.reshape(C, m).astype(np.int64)
+        L0, L1 = L[0::2], L[1::2]
+        agree = (L0 == L1) & (L0 >= 0)
+        newly = agree.any(axis=0) & ~fixed_c
+        if newly.any():
+            val = np.where(agree, L0, -1).max(axis=0)
+            conflict = (np.where(agree, L0, 2).min(axis=0) != val) & newly
+            newly &= ~conflict  # cannot happen (strong persistencies); stay safe
+            fixed_c |= newly
+            vals_c[newly] = val[newly]
+    return fixed_c, vals_c
 
 
 def _min_rest(u, e, t, hv, hs, sel) -> float:
@@ -362,7 +363,7 @@ class QPBO(Solver):
             from .pairwise import ensure_feasible, penalised
 
             uu, ee, tt, _ = penalised(p)
-            x, _ = ensure_feasible(graph, p, x, uu, ee, tt, self.seed)
+            x, _ = ensure_feasible(graph, p, x, uu, ee, tt, self.seed, time_limit=run.time_left())
         run.report(x, bound=red.bound)
         n_rd = int(red.fixed.sum())
         if self.probe and not red.fixed.all():
@@ -387,8 +388,21 @@ class QPBO(Solver):
             n=p.n,
         )
         all_fixed = bool(red.fixed.all())
-        status = Status.OPTIMAL if all_fixed else (Status.STOPPED if run.stopped else Status.FEASIBLE)
-        return Outcome(x, status=status, bound=red.bound, persistent=red.fixed.copy(), info=info)
+        # an infeasible completion is UNKNOWN (the wrapper substitutes a feasible labeling
+        # when the shared feasibility check found one)
+        e = float(graph.energy(x))
+        bound = red.bound
+        if not np.isfinite(e):
+            status = Status.UNKNOWN
+        elif all_fixed and np.array_equal(x, red.values):
+            # every variable persistent (weak ones included): the labeling is optimal for the
+            # quantised energy even where the roof-dual value is lower, so the proven bound
+            # is the energy less twice the quantisation error
+            status = Status.OPTIMAL
+            bound = max(bound, e - 2.0 * red.quant_error)
+        else:
+            status = Status.FEASIBLE
+        return Outcome(x, status=status, bound=bound, persistent=red.fixed.copy(), info=info)
 
     def _fill(self, red: Reduction, start) -> np.ndarray:
         x = red.values.copy()

@@ -24,7 +24,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .maxflow import max_flow, reachable
+from .maxflow import INT32_CAPACITY_LIMIT, max_flow, reachable
 
 __all__ = [
     "RoofDual",
@@ -83,10 +83,12 @@ def choose_scale(unary: np.ndarray, tables: np.ndarray, resolution: float | None
     The doubled graph's total capacity is bounded by twice the sum of absolute table entries
     (times a small factor for the reparameterisation); the scale keeps it below 2**30.
     """
-    mag = float(np.abs(unary).sum() + 4.0 * np.abs(tables).sum())
-    if mag == 0.0:
+    # the largest entry factored out first, so huge energies (1e300) do not overflow to inf
+    top = float(max(np.abs(unary).max(initial=0.0), np.abs(tables).max(initial=0.0)))
+    if top == 0.0:
         return 1.0
-    auto = (2**30) / (4.0 * mag)
+    rel = float(np.abs(unary / top).sum() + 4.0 * np.abs(tables / top).sum())
+    auto = ((2**30) / 4.0 / top) / rel
     if resolution is not None:
         if not resolution > 0:
             raise ValueError(f"resolution must be positive, got {resolution}")
@@ -159,6 +161,7 @@ def roof_dual(
     hard: tuple[np.ndarray, np.ndarray] | None = None,
     scale: float | None = None,
     weak: bool = True,
+    rescale: bool = True,
 ) -> RoofDual:
     """Roof duality (basic QPBO) on arrays.
 
@@ -179,6 +182,10 @@ def roof_dual(
         exactly; if every labelling breaks one, ``bound`` is ``inf``.
     weak : bool
         Also label the weakly persistent variables (strongly connected components).
+    rescale : bool
+        When the capacities at ``scale`` (finite arcs plus the "infinite" ones leaving the
+        source) would pass the 32-bit limit, lower the scale until they fit (the returned
+        ``scale`` and ``quant_error`` say which was used) instead of raising ``ValueError``.
 
     Returns
     -------
@@ -190,6 +197,25 @@ def roof_dual(
     n = unary.shape[0]
     if scale is None:
         scale = choose_scale(unary, tables)
+    hard_arcs = None
+    if hard is not None and len(hard[0]) and n:
+        ht, hh = _hard_arcs(np.asarray(hard[0], np.intp), np.asarray(hard[1], np.intp), n)
+        # duplicate constraints give parallel infinite arcs: one of each is enough
+        key = np.unique(ht.astype(np.int64) * (2 * n + 2) + hh)
+        hard_arcs = (key // (2 * n + 2), key % (2 * n + 2))
+    n_src = 0 if hard_arcs is None else int(np.sum(hard_arcs[0] == 2 * n))
+    while True:
+        out = _roof_dual_at(unary, edges, tables, hard_arcs, n_src, scale, weak)
+        if out is not None:
+            return out
+        if not rescale:
+            raise ValueError("energy too large for 32-bit max-flow at this scale; lower the scale")
+        scale = scale / 4.0
+
+
+def _roof_dual_at(unary, edges, tables, hard_arcs, n_src, scale, weak):
+    """Roof duality at one scale; None when the capacities do not fit 32 bits."""
+    n = unary.shape[0]
     uq_f = unary * scale
     tq_f = tables * scale
     uq = np.rint(uq_f).astype(np.int64)
@@ -207,12 +233,14 @@ def roof_dual(
         return RoofDual(labels, strong, 0.0, 0.0, scale)
     tails, heads, caps, const = _build(uq, edges, tq)
     finite = int(caps.sum())
-    if finite >= 2**30:
-        raise ValueError("energy too large for 32-bit max-flow at this scale; lower the scale")
+    # the flow out of the source is at most the finite arcs plus one "infinite" arc
+    # (finite + 1) per distinct infinite source arc: all of it must fit 32 bits
+    if finite >= 2**30 or (n_src + 1) * (finite + 1) >= INT32_CAPACITY_LIMIT:
+        return None
     s, t = 2 * n, 2 * n + 1
     inf_cap = finite + 1
-    if hard is not None and len(hard[0]):
-        ht, hh = _hard_arcs(np.asarray(hard[0], np.intp), np.asarray(hard[1], np.intp), n)
+    if hard_arcs is not None:
+        ht, hh = hard_arcs
         tails = np.concatenate([tails, ht])
         heads = np.concatenate([heads, hh])
         caps = np.concatenate([caps, np.full(len(ht), inf_cap, dtype=np.int64)])

@@ -1,10 +1,19 @@
 """Solver comparison studies: instances x solvers x repeats, each run in its own process.
 
 :func:`run_study` (and ``seethrough bench-solvers``) runs every (instance, solver, repeat) in a
-fresh process with a time limit (passed to the solver, and enforced by killing the process at
-``2 * time_limit + grace``) and a memory limit (``RLIMIT_AS``), appends one JSON line per run to
-``results.jsonl`` (runs already there are skipped, so a study resumes), then writes
-``summary.md`` / ``summary.csv`` and the plots ``anytime.png`` and ``profile.png``.
+fresh Python process with a time limit (passed to the solver, and enforced by killing the
+process at ``2 * time_limit + 30 s``) and a memory limit (``RLIMIT_AS``, set in the run's
+process only, never in the caller or a Dask worker), appends one JSON line per run to
+``results.jsonl`` (runs already there are skipped, so a study resumes; the key holds the
+instance, solver, repeat, time limit and solver parameters), then writes ``summary.md`` /
+``summary.csv`` and the plots ``anytime.png`` and ``profile.png``.
+
+A record is a result (``status`` in :class:`solvers.Status`, ``stop_reason``, energy, bound,
+trace) or an error record (``status`` null, ``error`` the message, ``error_kind`` one of
+``unsupported``, ``exception``, ``memory_limit``, ``crashed``, ``killed``, and ``exitcode``
+where the process died). Run processes die with the study's process (``PR_SET_PDEATHSIG`` on
+Linux, and killed in a ``finally``), and a truncated line (a study killed while writing) is
+skipped with a warning.
 
 Families: ``chairs``, ``random`` (:mod:`solvers.families`), ``uai:DIR`` (every ``*.uai`` file
 in DIR, sizes ignored), ``scenes:DIR`` (factor graphs dumped by the inference pipeline: every
@@ -16,10 +25,13 @@ from __future__ import annotations
 
 import csv
 import json
-import multiprocessing as mp
 import os
+import subprocess
+import sys
+import tempfile
 import time
-from collections.abc import Sequence
+import warnings
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +39,16 @@ import numpy as np
 
 from .base import UnsupportedGraph
 
-__all__ = ["Task", "instances", "run_study", "run_task", "summarize", "plot_study"]
+__all__ = [
+    "Task",
+    "instances",
+    "load_results",
+    "plot_study",
+    "run_isolated",
+    "run_study",
+    "run_task",
+    "summarize",
+]
 
 RESULTS = "results.jsonl"
 
@@ -43,10 +64,19 @@ class Task:
     repeat: int
     time_limit: float
     memory_mb: int
+    params: str = ""  # the solver's extra parameters as sorted JSON ("" for none)
 
     @property
     def key(self) -> str:
-        return f"{self.family}|{self.instance}|{self.seed}|{self.solver}|{self.repeat}"
+        # the time limit and the parameters are part of the key: a rerun with another limit or
+        # other parameters is another run, never a resumed one
+        return (
+            f"{self.family}|{self.instance}|{self.seed}|{self.solver}|{self.repeat}"
+            f"|tl={self.time_limit!r}|{self.params}"
+        )
+
+    def solver_params(self) -> dict:
+        return json.loads(self.params) if self.params else {}
 
 
 def instances(family: str, sizes: Sequence[int], seeds: Sequence[int]) -> list[tuple[str, str, int]]:
@@ -78,24 +108,21 @@ def _build(family: str, instance: str, seed: int):
 
 
 def run_task(task: Task) -> dict:
-    """Run one task in this process and return its JSON record (used inside the child)."""
+    """Run one task in this process and return its JSON record (what a run's own process
+    does; the memory limit is set on that process by :func:`run_isolated` / the local pool,
+    not here, so calling this in-process limits nothing)."""
     import resource
 
-    if task.memory_mb:
-        lim = int(task.memory_mb) * 2**20
-        try:
-            resource.setrlimit(resource.RLIMIT_AS, (lim, lim))
-        except (ValueError, OSError):  # pragma: no cover - platform dependent
-            pass
-    rec = {"key": task.key, "family": task.family, "instance": task.instance, "seed": task.seed,
-           "solver": task.solver, "repeat": task.repeat, "time_limit": task.time_limit}
+    rec = _head(task)
     try:
         from . import get
 
         g = _build(task.family, task.instance, task.seed).compile()
         rec["n"] = int(g.n_variables)
         cls = get(task.solver)
-        params = {"time_limit": task.time_limit} if "time_limit" in cls._param_names() else {}
+        params = task.solver_params()
+        if "time_limit" in cls.param_names():
+            params["time_limit"] = task.time_limit
         t0 = time.perf_counter()
         r = cls(**params).solve(g)
         rec.update(
@@ -103,14 +130,15 @@ def run_task(task: Task) -> dict:
             energy=_num(r.energy),
             bound=_num(r.bound),
             status=r.status.value,
+            stop_reason=r.stop_reason.value,
             trace=[[p.time, _num(p.energy), _num(p.bound)] for p in r.trace],
         )
     except MemoryError:
-        rec.update(status="MEMORY_LIMIT", error="MemoryError")
+        rec.update(status=None, error="MemoryError", error_kind="memory_limit")
     except UnsupportedGraph as exc:  # the solver's documented refusal, not a failure
-        rec.update(status="UNSUPPORTED", error=str(exc)[:500])
+        rec.update(status=None, error=str(exc)[:500], error_kind="unsupported")
     except Exception as exc:  # recorded, the study goes on
-        rec.update(status="ERROR", error=f"{type(exc).__name__}: {exc}"[:500])
+        rec.update(status=None, error=f"{type(exc).__name__}: {exc}"[:500], error_kind="exception")
     rec["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return rec
 
@@ -122,47 +150,138 @@ def _num(x):
     return x if np.isfinite(x) else ("inf" if x > 0 else "-inf")
 
 
-def _child(task: Task, conn) -> None:  # pragma: no cover - runs in a subprocess
-    conn.send(run_task(task))
-    conn.close()
+def _head(t: Task) -> dict:
+    rec = {"key": t.key, "family": t.family, "instance": t.instance, "seed": t.seed,
+           "solver": t.solver, "repeat": t.repeat, "time_limit": t.time_limit}
+    if t.params:
+        rec["params"] = t.solver_params()
+    return rec
+
+
+def _child_setup(memory_mb: int):
+    """``preexec_fn`` of a run's process: die with the parent, and the address-space limit
+    (set here, in the run's own process, never in the caller or a Dask worker)."""
+
+    def setup() -> None:  # pragma: no cover - runs in the child before exec
+        from .child import die_with_parent
+
+        die_with_parent()
+        if memory_mb:
+            import resource
+
+            lim = int(memory_mb) * 2**20
+            try:
+                resource.setrlimit(resource.RLIMIT_AS, (lim, lim))
+            except (ValueError, OSError):
+                pass
+
+    return setup
+
+
+class _Proc:
+    """One run in its own Python process: the task as JSON in, the record as a file out."""
+
+    def __init__(self, task: Task, tmp: str) -> None:
+        self.task = task
+        fd, self.out = tempfile.mkstemp(suffix=".json", dir=tmp)
+        os.close(fd)
+        self.err = self.out + ".err"
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join([p for p in sys.path if p] + [env.get("PYTHONPATH", "")])
+        spec = json.dumps(task.__dict__)
+        with open(self.err, "wb") as errf:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "solvers.study", "--run-task", spec, self.out],
+                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=errf, env=env,
+                preexec_fn=_child_setup(task.memory_mb), close_fds=True,
+            )
+        self.t0 = time.monotonic()
+
+    @property
+    def limit(self) -> float:
+        return 2.0 * self.task.time_limit + 30.0
+
+    def overdue(self) -> bool:
+        return time.monotonic() - self.t0 > self.limit
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait()
+
+    def record(self) -> dict:
+        """The run's record (call once the process has ended or been killed)."""
+        code = self.proc.returncode
+        try:
+            text = Path(self.out).read_text()
+            rec = json.loads(text) if text.strip() else None
+        except (OSError, ValueError):
+            rec = None
+        tail = ""
+        try:
+            tail = Path(self.err).read_text(errors="replace").strip().splitlines()[-1:][0][:300]
+        except (OSError, IndexError):
+            pass
+        for f in (self.out, self.err):
+            try:
+                os.unlink(f)
+            except OSError:
+                pass
+        if rec is not None:
+            return rec
+        if self.killed:
+            return _failed(self.task, "killed", code, f"killed after {self.limit:.0f} s")
+        if "MemoryError" in tail or code in (-9, 137):
+            return _failed(self.task, "memory_limit", code, tail or "killed (memory)")
+        return _failed(self.task, "crashed", code, tail or f"exit code {code}")
+
+    killed = False
+
+
+def run_isolated(task: Task) -> dict:
+    """Run ``task`` in its own process (limits there), wait, kill it when overdue; the record.
+
+    What a Dask worker runs, so the worker process itself gets no memory limit and an
+    overrunning run is killed, not left to hold the worker.
+    """
+    with tempfile.TemporaryDirectory(prefix="study-") as tmp:
+        p = _Proc(task, tmp)
+        try:
+            try:
+                p.proc.wait(timeout=p.limit)
+            except subprocess.TimeoutExpired:
+                p.killed = True
+        finally:
+            p.kill()
+        return p.record()
 
 
 def _local(tasks: list[Task], workers: int, sink, progress: bool) -> None:
-    ctx = mp.get_context("spawn")
     pending = list(tasks)
-    running: list = []
+    running: list[_Proc] = []
     bar = _bar(len(tasks), progress)
-    while pending or running:
-        while pending and len(running) < workers:
-            t = pending.pop(0)
-            a, b = ctx.Pipe(duplex=False)
-            pr = ctx.Process(target=_child, args=(t, b), daemon=True)
-            pr.start()
-            b.close()
-            running.append((t, pr, a, time.monotonic()))
-        time.sleep(0.02)
-        still = []
-        for t, pr, conn, t0 in running:
-            limit = 2.0 * t.time_limit + 30.0
-            if conn.poll():
-                try:
-                    rec = conn.recv()
-                except EOFError:
-                    rec = None
-                pr.join(5)
-                sink(rec or _failed(t, "CRASHED", pr.exitcode))
-                bar.update(1)
-            elif not pr.is_alive():
-                sink(_failed(t, "MEMORY_LIMIT" if pr.exitcode in (-9, 137) else "CRASHED", pr.exitcode))
-                bar.update(1)
-            elif time.monotonic() - t0 > limit:
-                pr.kill()
-                pr.join(5)
-                sink(_failed(t, "TIME_LIMIT_KILLED", None))
-                bar.update(1)
-            else:
-                still.append((t, pr, conn, t0))
-        running = still
+    with tempfile.TemporaryDirectory(prefix="study-") as tmp:
+        try:
+            while pending or running:
+                while pending and len(running) < workers:
+                    running.append(_Proc(pending.pop(0), tmp))
+                time.sleep(0.02)
+                still = []
+                for p in running:
+                    if p.proc.poll() is not None:
+                        sink(p.record())
+                        bar.update(1)
+                    elif p.overdue():
+                        p.killed = True
+                        p.kill()
+                        sink(p.record())
+                        bar.update(1)
+                    else:
+                        still.append(p)
+                running = still
+        finally:  # interrupted: no run outlives the study
+            for p in running:
+                p.kill()
     bar.close()
 
 
@@ -170,7 +289,7 @@ def _dask(tasks: list[Task], scheduler, sink, progress: bool) -> None:
     from dask.distributed import Client, as_completed
 
     client = scheduler if hasattr(scheduler, "submit") else Client(scheduler)
-    futs = [client.submit(run_task, t, pure=False) for t in tasks]
+    futs = [client.submit(run_isolated, t, pure=False) for t in tasks]
     bar = _bar(len(tasks), progress)
     for f in as_completed(futs):
         sink(f.result())
@@ -184,10 +303,10 @@ def _bar(total: int, progress: bool):
     return tqdm(total=total, desc="runs", disable=not progress)
 
 
-def _failed(t: Task, status: str, code) -> dict:
-    return {"key": t.key, "family": t.family, "instance": t.instance, "seed": t.seed,
-            "solver": t.solver, "repeat": t.repeat, "time_limit": t.time_limit,
-            "status": status, "error": f"exit code {code}"}
+def _failed(t: Task, kind: str, code, message: str) -> dict:
+    rec = _head(t)
+    rec.update(status=None, error=message, error_kind=kind, exitcode=code)
+    return rec
 
 
 def run_study(
@@ -199,6 +318,7 @@ def run_study(
     time_limit: float = 10.0,
     repeats: int = 1,
     seeds: Sequence[int] = (0,),
+    solver_params: Mapping[str, Mapping] | None = None,
     memory_mb: int = 4096,
     workers: int = 1,
     scheduler=None,
@@ -223,6 +343,9 @@ def run_study(
         Runs per (instance, solver).
     seeds : sequence of int
         Instance seeds.
+    solver_params : mapping, optional
+        ``{solver name: {parameter: value}}`` (JSON-serialisable values), validated here; part
+        of each run's key.
     memory_mb : int
         Address-space limit per run (0: none).
     workers : int
@@ -240,22 +363,35 @@ def run_study(
     unknown = [s for s in solvers if s not in registered()]
     if unknown:
         raise KeyError(f"unknown solver(s) {unknown}; registered: {registered()}")
-    if time_limit <= 0:
-        raise ValueError(f"time_limit must be positive, got {time_limit}")
+    if not (isinstance(time_limit, (int, float)) and np.isfinite(time_limit) and time_limit > 0):
+        raise ValueError(f"time_limit must be a finite number of seconds > 0, got {time_limit!r}")
+    from . import get
+
+    sp = {k: dict(v) for k, v in (solver_params or {}).items()}
+    for name, ps in sp.items():
+        if name not in solvers:
+            raise KeyError(f"solver_params for {name!r}, which is not among the solvers {list(solvers)}")
+        get(name)(**ps).validate_params()  # a bad value fails here, not in every run
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / RESULTS
     done = {r["key"] for r in load_results(path)}
+    pjson = {s: (json.dumps(sp[s], sort_keys=True) if sp.get(s) else "") for s in solvers}
     tasks = [
-        Task(f, inst, seed, s, rep, float(time_limit), int(memory_mb))
+        Task(f, inst, seed, s, rep, float(time_limit), int(memory_mb), pjson[s])
         for f, inst, seed in instances(family, sizes, seeds)
         for s in solvers
         for rep in range(repeats)
     ]
     todo = [t for t in tasks if t.key not in done]
     fh = open(path, "a")
+    if path.stat().st_size:
+        with open(path, "rb") as rb:
+            rb.seek(-1, os.SEEK_END)
+            if rb.read(1) != b"\n":
+                fh.write("\n")  # a truncated last line stays alone on its line (and skipped)
 
     def sink(rec):
         fh.write(json.dumps(rec) + "\n")
@@ -287,10 +423,19 @@ def load_results(path) -> list[dict]:
     if not path.exists():
         return []
     out = []
-    for line in path.read_text().splitlines():
+    for i, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
         line = line.strip()
-        if line:
-            out.append(json.loads(line))
+        if not line:
+            continue
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            warnings.warn(f"{path}:{i}: unreadable record skipped (truncated line?)", stacklevel=2)
+            continue
+        if isinstance(rec, dict) and "key" in rec:
+            out.append(rec)
+        else:
+            warnings.warn(f"{path}:{i}: not a run record, skipped", stacklevel=2)
     return out
 
 
@@ -346,9 +491,16 @@ def summarize(recs: list[dict]) -> list[dict]:
             "gap_bound": float(np.median(gb)) if gb else None,
             "proven": f"{sum(r.get('status') == 'OPTIMAL' for r in rs)}/{len(rs)}",
             "peak_memory_mb": max((r.get("peak_memory_mb") or 0.0) for r in rs),
-            "status": ",".join(sorted({str(r.get("status")) for r in rs})),
+            "status": ",".join(sorted({_status_text(r) for r in rs})),
         })
     return rows
+
+
+def _status_text(r: dict) -> str:
+    if r.get("status") is None:
+        return f"error:{r.get('error_kind', 'unknown')}"
+    sr = r.get("stop_reason")
+    return f"{r['status']}/{sr}" if sr else str(r["status"])
 
 
 def _sortkey(inst: str):
@@ -452,3 +604,22 @@ def plot_study(recs: list[dict], out) -> dict:
     fig.savefig(profile, dpi=110)
     plt.close(fig)
     return {"anytime_png": str(anytime), "profile_png": str(profile)}
+
+
+def _main(argv=None) -> int:  # pragma: no cover - the run process of _Proc
+    """``python -m solvers.study --run-task TASK_JSON OUT``: one run, its record to OUT."""
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 3 or args[0] != "--run-task":
+        print("usage: python -m solvers.study --run-task TASK_JSON OUT", file=sys.stderr)
+        return 2
+    task = Task(**json.loads(args[1]))
+    rec = run_task(task)
+    tmp = args[2] + ".part"
+    with open(tmp, "w") as fh:
+        fh.write(json.dumps(rec))
+    os.replace(tmp, args[2])
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(_main())

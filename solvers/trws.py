@@ -7,11 +7,11 @@ import numpy as np
 
 from factors import CompiledGraph
 
-from .base import Outcome, Run, Solver, Status, register
+from .base import Outcome, Run, Solver, Status, StopReason, optimality_tolerance, register
 from .message_passing import MPGraph, trws_arrays
 from .pairwise import ensure_feasible, exact_penalty, pairwise_problem, penalised
 
-__all__ = ["TRWS", "mp_setup"]
+__all__ = ["TRWS", "mp_setup", "stop_reason"]
 
 
 def mp_setup(graph: CompiledGraph, penalty, seed: int, solver: str):
@@ -83,7 +83,10 @@ class TRWS(Solver):
         x, _, bounds, conv = trws_arrays(
             g, max_iter=self.max_iter, tol=self.tol, time_limit=run.time_left(), energy=energy, report=rep
         )
-        x, infeasible = ensure_feasible(graph, p, x, unary, edges, tables, self.seed)
+        stop = stop_reason(run, conv)
+        x, infeasible = ensure_feasible(
+            graph, p, x, unary, edges, tables, self.seed, time_limit=run.time_left()
+        )
         if init is not None and graph.energy(init) < graph.energy(x):
             x = np.asarray(init)
         info = {"bounds": [b + p.constant for b in bounds], "iterations": len(bounds)}
@@ -93,10 +96,17 @@ class TRWS(Solver):
             return Outcome(x, status=Status.INFEASIBLE, info=info)
         bound = max(bounds) + p.constant if bounds else None
         e = float(graph.energy(x))
-        if bound is not None and np.isfinite(e) and e - bound <= 1e-9 * (1 + abs(e)):
+        if bound is not None and np.isfinite(e) and e - bound <= optimality_tolerance(e):
             status = Status.OPTIMAL
-        elif run.stopped:
-            status = Status.STOPPED
         else:
-            status = Status.CONVERGED if conv else Status.ITERATION_LIMIT
-        return Outcome(x, status=status, bound=bound, info=info)
+            status = Status.FEASIBLE
+        return Outcome(x, status=status, bound=bound, info=info, stop_reason=stop)
+
+
+def stop_reason(run: Run, converged: bool) -> StopReason:
+    """Why a message-passing loop ended (the callback, the clock, its tolerance, its budget)."""
+    if run.stopped:
+        return StopReason.CALLBACK
+    if run.out_of_time():
+        return StopReason.TIME_LIMIT
+    return StopReason.CONVERGED if converged else StopReason.ITERATION_LIMIT

@@ -11,7 +11,7 @@ import pytest
 
 import solvers
 from factors import FactorGraph
-from solvers import Outcome, Solver, Status, UnsupportedGraph, register
+from solvers import Outcome, Solver, Status, StopReason, UnsupportedGraph, register
 from solvers.base import _REGISTRY
 from solvers.families import chairs, chairs_instance, random_graph
 from solvers.milp import lp_relaxation
@@ -89,9 +89,11 @@ def test_callback_stops_and_trace():
     g = chairs(200, 3)
     seen = []
     r = solvers.solve(g, "icm", callback=lambda p: seen.append(p) or True)
-    assert r.status == Status.STOPPED and seen
+    assert r.status == Status.FEASIBLE and r.stop_reason == StopReason.CALLBACK and seen
     r = solvers.solve(g, "cpsat", time_limit=20, callback=lambda p: True)
-    assert r.status in (Status.STOPPED, Status.OPTIMAL)
+    assert (r.status, r.stop_reason) in (
+        (Status.FEASIBLE, StopReason.CALLBACK), (Status.OPTIMAL, StopReason.COMPLETED)
+    )
     assert np.isfinite(r.energy)
 
 
@@ -152,7 +154,8 @@ def test_cpsat_without_a_solution_returns_a_feasible_start(monkeypatch):
 
     monkeypatch.setattr(cp_model.CpSolver, "solve", first_finds_nothing)
     r = solvers.solve(g, "cpsat", time_limit=1.0)
-    assert r.status == Status.TIME_LIMIT and np.isfinite(r.energy) and r.info["repaired"] == "FEASIBLE"
+    assert r.status == Status.FEASIBLE and r.stop_reason == StopReason.TIME_LIMIT
+    assert np.isfinite(r.energy) and r.info["repaired"] == "FEASIBLE"
     assert r.labels[2] == 1 and r.labels[:2].sum() == 1  # one label changed
 
 

@@ -13,7 +13,8 @@ def test_study_resumes_and_summarises(tmp_path):
     res = run_study("chairs", [20, 40], ["hybrid", "icm"], out=out, time_limit=5, workers=2, progress=False)
     recs = load_results(res["results"])
     assert len(recs) == 4 and res["ran"] == 4
-    assert all(r["status"] in ("OPTIMAL", "FEASIBLE", "CONVERGED") for r in recs)
+    assert all(r["status"] in ("OPTIMAL", "FEASIBLE") for r in recs)
+    assert {r["stop_reason"] for r in recs} <= {"completed", "converged", "iteration_limit"}
     rows = {(r["instance"], r["solver"]): r for r in res["rows"]}
     assert rows[("40", "hybrid")]["proven"] == "1/1"
     assert rows[("40", "hybrid")]["gap_energy"] == 0.0
@@ -52,4 +53,46 @@ def test_unsupported_is_recorded_as_such():
     from solvers.study import Task, run_task
 
     rec = run_task(Task("chairs", "40", 0, "bruteforce", 0, 5.0, 0))
-    assert rec["status"] == "UNSUPPORTED" and "labelings" in rec["error"]
+    assert rec["status"] is None and rec["error_kind"] == "unsupported"
+    assert "labelings" in rec["error"]
+
+
+def test_resume_key_has_time_limit_and_params_and_skips_truncated_lines(tmp_path):
+    out = tmp_path / "s"
+    a = run_study("random", [6], ["bruteforce"], out=out, time_limit=2, progress=False, plots=False)
+    assert a["ran"] == 1
+    # another time limit or other parameters: new runs, not resumed ones
+    b = run_study("random", [6], ["bruteforce"], out=out, time_limit=3, progress=False, plots=False)
+    assert b["ran"] == 1
+    c = run_study("random", [6], ["bruteforce"], out=out, time_limit=3, progress=False, plots=False,
+                  solver_params={"bruteforce": {"batch_size": 64}})
+    assert c["ran"] == 1
+    recs = load_results(out / "results.jsonl")
+    assert len({r["key"] for r in recs}) == 3 and recs[-1]["params"] == {"batch_size": 64}
+    # a study killed while writing leaves half a line: skipped with a warning, the rest stays
+    with open(out / "results.jsonl", "a") as fh:
+        fh.write('{"key": "random|6|0|bruteforce|0|tl=9.0|", "sta')
+    with pytest.warns(UserWarning, match="unreadable record"):
+        d = run_study("random", [6], ["bruteforce"], out=out, time_limit=9, progress=False, plots=False)
+    assert d["ran"] == 1
+    with pytest.warns(UserWarning, match="unreadable record"):
+        assert len(load_results(out / "results.jsonl")) == 4
+    with pytest.raises(ValueError, match="time_limit"):
+        run_study("random", [6], ["bruteforce"], out=out, time_limit=float("nan"), progress=False)
+    with pytest.raises(ValueError, match="batch_size"):
+        run_study("random", [6], ["bruteforce"], out=out, time_limit=1, progress=False,
+                  solver_params={"bruteforce": {"batch_size": -1}})
+
+
+def test_cli_sizes_both_forms_and_bad_params(tmp_path, capsys):
+    from seethrough_pgm.cli.bench_solvers import _ints
+
+    assert _ints(["100", "300"], "--sizes") == _ints(["100,300"], "--sizes") == [100, 300]
+    base = ["bench-solvers", "--family", "random", "--solvers", "bruteforce", "--out", str(tmp_path)]
+    for bad in (["--sizes", "4,x"], ["--time-limit", "nan"], ["--time-limit", "-1"],
+                ["--param", "bruteforce.batch_size=-3"], ["--param", "bruteforce.nope=1"],
+                ["--param", "icm.max_iter=3"]):
+        capsys.readouterr()
+        assert main(base + bad) == 2, bad
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "Traceback" not in err, (bad, err)
