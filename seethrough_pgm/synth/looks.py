@@ -416,3 +416,45 @@ def _camera_effects(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         buf.seek(0)
         im = Image.open(buf).convert("RGB")
     return np.asarray(im, np.uint8)
+
+
+# ------------------------------------------------------------------ contact sheet
+def contact_sheet(n: int = 12, seed: int = 0, cols: int = 4, size: tuple[int, int] = (320, 240),
+                  keypoints: bool = True, tile: tuple[int, int] | None = (240, 180)) -> Image.Image:
+    """synth-2 train-split images ``0..n-1`` of dataset seed ``seed`` in a grid (keypoints
+    drawn: filled visible, rings occluded; a red corner mark on chair-free rooms)."""
+    from PIL import ImageDraw
+
+    from seethrough_pgm.synth.dataset import image_seed
+    from seethrough_pgm.synth.render import draw_keypoints
+    from seethrough_pgm.synth.scenes import ModelPool
+
+    pool = ModelPool(seed=4 * seed + 1)
+    tiles = []
+    for i in range(n):
+        res = sample_image_v2(image_seed(seed, "train", i), size=size, pool=pool)
+        im = draw_keypoints(res, radius=2, boxes=False) if keypoints else Image.fromarray(res.image)
+        if tile is not None:
+            im = im.resize(tile, Image.BILINEAR)
+        if res.annotation.extras.get("chair_free"):
+            ImageDraw.Draw(im).rectangle((0, 0, 9, 9), fill=(255, 0, 0))
+        tiles.append(im)
+    w, h = tiles[0].size
+    rows = -(-n // cols)
+    sheet = Image.new("RGB", (cols * w, rows * h))
+    for k, im in enumerate(tiles):
+        sheet.paste(im, ((k % cols) * w, (k // cols) * h))
+    return sheet
+
+
+if __name__ == "__main__":  # python -m seethrough_pgm.synth.looks OUT.png [N] [SEED]
+    import sys
+
+    args = sys.argv[1:]
+    if not args:
+        raise SystemExit("usage: python -m seethrough_pgm.synth.looks OUT.png [N] [SEED] [--plain]")
+    kp = "--plain" not in args
+    args = [a for a in args if a != "--plain"]
+    n = int(args[1]) if len(args) > 1 else 12
+    s = int(args[2]) if len(args) > 2 else 0
+    contact_sheet(n, s, keypoints=kp).save(args[0], optimize=True)
