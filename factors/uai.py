@@ -7,6 +7,11 @@ way (a CPT is a factor over parents and child, child last). Variables get the na
 ``x0, x1, ...`` unless the caller supplies names.
 
 Errors in a file raise :class:`factors.FileFormatError` naming the file and the 1-based line.
+
+A file's declared sizes are checked before anything is allocated: the model's table entries,
+as the compiled graph stores them (every table padded to the largest cardinality), may not
+exceed :data:`MAX_TABLE_ENTRIES` (10**7, 80 MB of float64); a 22-byte file declaring one
+variable of 10**9 states is refused at once instead of allocating gigabytes.
 """
 
 from __future__ import annotations
@@ -21,7 +26,11 @@ from .convert import energies_from_probabilities
 from .errors import FactorError, FileFormatError
 from .graph import CompiledGraph, FactorGraph
 
-__all__ = ["bayes_tables", "potential_tables", "read_uai", "write_uai"]
+__all__ = ["MAX_TABLE_ENTRIES", "bayes_tables", "potential_tables", "read_uai", "write_uai"]
+
+#: Largest model :func:`read_uai` accepts, in table entries as compiled (padded to the largest
+#: cardinality): unaries ``n * K`` plus ``K ** arity`` per factor.
+MAX_TABLE_ENTRIES = 10**7
 
 
 class _Tokens:
@@ -112,12 +121,22 @@ def read_uai(path: str | os.PathLike, *, names=None) -> FactorGraph:
     cards = [tk.int(f"cardinality of variable {i}", lo=1) for i in range(n)]
     nf = tk.int("number of factors")
     scopes = []
+    K = max(cards, default=1)
+    entries = n * K  # the compiled unary table, padded
     for f in range(nf):
         a = tk.int(f"scope size of factor {f}")
         sc = [tk.int(f"variable of factor {f}", 0, n) for _ in range(a)]
         if len(set(sc)) != len(sc):
             tk.fail(f"factor {f} scope {sc} repeats a variable")
         scopes.append(sc)
+        if a >= 2:
+            entries += K**a  # exact (Python int): a padded table of this arity
+    if entries > MAX_TABLE_ENTRIES:
+        tk.fail(
+            f"model too large: {entries:.3g} table entries (tables padded to {K} states) exceed "
+            f"the cap of {MAX_TABLE_ENTRIES:.0e} (factors.uai.MAX_TABLE_ENTRIES)",
+            tk.lines[0] if tk.lines else 1,
+        )
     g = FactorGraph()
     g.add_variables(
         n, cards if n else 2, names=list(names) if names else [f"x{i}" for i in range(n)]

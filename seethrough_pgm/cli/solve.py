@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--json",
         action="store_true",
-        help="print one JSON object (keys energy, status, bound, wall_time, labels)",
+        help="print one JSON object (keys energy, status, stop_reason, bound, wall_time, labels)",
     )
     parser.add_argument("--list", action="store_true", help="list the available solvers and exit")
 
@@ -85,23 +85,40 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(f"solver {args.solver!r} is not available here (back-end not installed)")
     params = _parse_params(args.param)
     if args.time_limit is not None:
-        if "time_limit" not in cls._param_names():
+        if "time_limit" not in cls.param_names():
             raise CLIError(f"solver {args.solver!r} takes no time limit")
         params["time_limit"] = args.time_limit
+    # parameters first (cheap), so a bad --time-limit or --param never waits for the model
+    bad = sorted(set(params) - set(cls.param_names()))
+    if bad:
+        raise CLIError(
+            f"solver {args.solver!r} has no parameter {bad[0]!r}; it has "
+            f"{', '.join(cls.param_names()) or 'none'}"
+        )
+    try:
+        solver = cls(**params)
+        solver.validate_params()
+    except TypeError as exc:
+        raise CLIError(f"solver {args.solver!r}: {exc}") from None
+    except ValueError as exc:
+        msg = str(exc)
+        if args.time_limit is not None and "time_limit" in msg:
+            msg = f"--time-limit must be a finite number of seconds > 0, got {args.time_limit}"
+        raise CLIError(msg) from None
     try:
         graph = read_uai(path)
     except FileFormatError as exc:
         raise CLIError(str(exc)) from None
     except (FactorError, ValueError) as exc:
         raise CLIError(f"{path}: {exc}") from None
-    try:
-        solver = cls(**params)
-    except TypeError as exc:
-        raise CLIError(f"solver {args.solver!r}: {exc}") from None
+    except MemoryError:
+        raise CLIError(f"{path}: the model does not fit in memory") from None
     try:
         res = solver.solve(graph)
     except solvers.UnsupportedGraph as exc:
         raise CLIError(str(exc)) from None
+    except (ValueError, TypeError) as exc:  # a parameter only the solve itself can judge
+        raise CLIError(f"solver {args.solver!r}: {exc}") from None
     labels = [int(v) for v in res.labels]
     try:
         _print(args, path, graph, res, labels)
@@ -115,6 +132,7 @@ def _print(args, path, graph, res, labels) -> None:
         obj = {
             "energy": _num(res.energy),
             "status": res.status.value,
+            "stop_reason": res.stop_reason.value,
             "bound": _num(res.bound),
             "wall_time": float(res.wall_time),
             "labels": labels,
@@ -125,7 +143,7 @@ def _print(args, path, graph, res, labels) -> None:
         print(f"model    {path} ({graph.n_variables} variables)", file=out)
         print(f"solver   {res.solver}", file=out)
         print(f"energy   {res.energy:.10g}   (-sum ln f)", file=out)
-        print(f"status   {res.status.value}", file=out)
+        print(f"status   {res.status.value} ({res.stop_reason.value})", file=out)
         print(f"bound    {'none' if res.bound is None else f'{res.bound:.10g}'}", file=out)
         print(f"time     {res.wall_time:.4f} s", file=out)
         print(f"labels   {' '.join(map(str, labels))}", file=out)
