@@ -15,7 +15,7 @@ import argparse
 import shutil
 import time
 
-from seethrough_pgm.cli import CLIError, keypoint_detector_arg, out_folder_arg
+from seethrough_pgm.cli import CLIError, _checks, keypoint_detector_arg
 
 NAME = "demo"
 HELP = "render a built-in occluded scene, find its chairs, write the pictures and the mockup"
@@ -51,13 +51,17 @@ def run(args: argparse.Namespace) -> int:
 
     if args.family not in FAMILIES:
         raise CLIError(f"--family: unknown layout family {args.family!r}; known: {', '.join(FAMILIES)}")
-    out = out_folder_arg(args.out)
+    out = _checks.out_folder(args.out)
+    _checks.int_in(args.seed, "--seed", 0, 2**63 - 1)
     cfg = InferenceConfig.load_default()
-    if args.solver:
+    if args.solver is not None:
         import solvers
 
         if args.solver not in solvers.registered():
             raise CLIError(f"--solver: unknown solver {args.solver!r}; registered: {', '.join(solvers.registered())}")
+        if args.solver not in solvers.available():
+            raise CLIError(f"--solver: {args.solver!r} is not available here; available: "
+                           f"{', '.join(solvers.available())}")
         cfg = cfg.replace(solver=args.solver)
     detector = keypoint_detector_arg(args.weights, "--weights")
     try:

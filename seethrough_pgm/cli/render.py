@@ -10,7 +10,11 @@ from __future__ import annotations
 
 import argparse
 
-from seethrough_pgm.cli import CLIError
+from seethrough_pgm.cli import CLIError, _checks
+
+#: Extensions ``--out`` and ``--keypoints`` write (8-bit RGB); depth and mask are 16-bit.
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+SIXTEEN_BIT_SUFFIXES = (".png", ".tif", ".tiff")
 
 NAME = "render"
 HELP = "render a scene (or mockup) JSON from a camera JSON to a PNG, with ground truth"
@@ -47,28 +51,47 @@ def run(args: argparse.Namespace) -> int:
         load_json,
         load_scene,
     )
-    from seethrough_pgm.synth.render import draw_keypoints, render_scene
+    from seethrough_pgm.synth.render import MAX_RENDER_PIXELS, draw_keypoints, render_scene
 
+    # Outputs and numbers first: nothing is rendered for a run that cannot finish.
+    out = _checks.out_file(args.out, "--out", IMAGE_SUFFIXES)
+    for flag, value, suffixes in (("--annotation", args.annotation, (".json",)),
+                                  ("--depth", args.depth, SIXTEEN_BIT_SUFFIXES),
+                                  ("--mask", args.mask, SIXTEEN_BIT_SUFFIXES),
+                                  ("--keypoints", args.keypoints, IMAGE_SUFFIXES)):
+        if value:
+            _checks.out_file(value, flag, suffixes)
+    if args.seed is not None:
+        _checks.int_in(args.seed, "--seed", 0, 2**63 - 1)
     try:
         scene = load_scene(args.scene)
+    except SchemaError as exc:
+        raise CLIError(f"SCENE.json: {exc}") from None
+    try:
         camera = load_camera(args.camera)
     except SchemaError as exc:
-        raise CLIError(str(exc)) from None
+        raise CLIError(f"CAMERA.json: {exc}") from None
     if type(scene) is not Scene:  # a mockup renders as its scene
         scene = scene.to_scene()
     for i, o in enumerate(scene.objects):
         err = _model_error(o.model_id)
         if err:
             raise CLIError(f"scene.objects[{i}].model_id: {err}")
-    size = parse_size(args.size) if args.size else None
+    size = parse_size(args.size) if args.size is not None else None
+    W, H = size or camera.size
+    if W * H > MAX_RENDER_PIXELS:
+        raise CLIError(f"{'--size' if size else 'CAMERA.json'}: {W}x{H} is {W * H / 1e6:.1f} Mpx; "
+                       f"renders may have at most {MAX_RENDER_PIXELS / 1e6:.1f} Mpx (3840x2160)")
     seed = args.seed
     if seed is None:
         doc = load_json(args.scene)
         seed = doc.get("render_seed", 0) if isinstance(doc, dict) else 0
-        if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**63:
             raise CLIError(f"{args.scene}: render_seed must be a non-negative integer, got {seed!r}")
-    res = render_scene(scene, camera, rng=seed, size=size, randomize=not args.plain)
-    out = Path(args.out)
+    try:
+        res = render_scene(scene, camera, rng=seed, size=size, randomize=not args.plain)
+    except ValueError as exc:  # the renderer's caps (fragments), checked before it rasterises
+        raise CLIError(f"SCENE.json: {exc}") from None
     out.parent.mkdir(parents=True, exist_ok=True)
     Image.fromarray(res.image).save(out)
     if args.depth:
