@@ -4,7 +4,11 @@ For each image: ``mockup.json`` (``seethrough.mockup`` schema, see ``docs/infere
 ``overlay.png`` (projected objects, colour = selection round), ``topview.png`` and
 ``mockup.obj`` (the mockup as one mesh). One image writes into ``--out``; several images (or a
 folder) write ``--out/<image stem>/`` each. Every folder is written under a temporary name and
-renamed when complete, so an interrupted or failed run never leaves a folder that looks done.
+renamed when complete, so an interrupted or failed run never leaves a folder that looks done;
+a later run removes the temporary folders a killed run left. A rerun resumes: an image whose
+folder is complete and was made with the same inputs (``inference.run_key``: the image's bytes,
+method, configuration, weights and camera options) is skipped. ``--scheduler ADDRESS`` runs the
+images on a Dask cluster, one task per image, with the same layout and resume.
 
 Camera: ``--camera CAMERA.json`` (``seethrough camera`` writes one), or ``--intrinsics
 cam_K.txt`` with the rotation from ``--pitch`` or, without it, from
@@ -58,6 +62,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", default="seethrough", metavar="NAME",
                         help="seethrough (default), no-pairwise, single-iteration, or a baseline: "
                              "detector, exemplar (see docs/baselines.md)")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="Dask distributed scheduler (e.g. tcp://host:8786): one task per image "
+                             "on its workers, same output layout and resume (needs the "
+                             "'distributed' extra; OUT must be shared with the workers)")
 
 
 def _images(items: list[str]) -> list[Path]:
@@ -196,23 +204,105 @@ def publish(tmp: Path, final: Path) -> None:
     tmp.rename(final)
 
 
+_PARTIAL = ".partial-"
+
+
 def staging_dir(final: Path) -> Path:
+    """A fresh hidden folder beside ``final``, named after this process (``.<name>.partial-<pid>-*``)
+    so a later run can tell a dead run's leftovers from a live one's."""
     final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.partial-", dir=final.parent))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}{_PARTIAL}{os.getpid()}-", dir=final.parent))
     umask = os.umask(0)
     os.umask(umask)
     tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; the result is an ordinary folder
     return tmp
 
 
-def run(args: argparse.Namespace) -> int:
-    # Everything checkable is checked here, before a model loads or an image decodes.
+def clean_stale_staging(folder: Path) -> list[Path]:
+    """Remove the staging folders a killed run left in ``folder`` (those of processes no longer
+    alive, and unnamed ones of older versions); returns what was removed."""
+    removed = []
+    if not folder.is_dir():
+        return removed
+    for d in folder.iterdir():
+        if not (d.is_dir() and d.name.startswith(".") and _PARTIAL in d.name):
+            continue
+        pid = d.name.rsplit(_PARTIAL, 1)[1].split("-", 1)[0]
+        if pid.isdigit() and int(pid) != os.getpid() and _alive(int(pid)):
+            continue  # another run working now
+        shutil.rmtree(d, ignore_errors=True)
+        removed.append(d)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _sha_file(path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def run_key(args, cfg, image: Path) -> str:
+    """What one image's result depends on: its bytes, the method and its configuration, the
+    weights and the camera options. Stored as ``inference["run_key"]``; a rerun skips an image
+    whose complete output folder carries the same key."""
+    import hashlib
+    import json
+
+    from seethrough_pgm.keypoints.detector import DEFAULT_WEIGHTS
+
+    weights = args.weights or (DEFAULT_WEIGHTS if DEFAULT_WEIGHTS.is_file() else None)
+    rec = {
+        "image": _sha_file(image), "method": args.method, "classes": args.classes,
+        "config": cfg.to_dict() if args.method not in ("detector", "exemplar") else None,
+        "weights": _sha_file(weights) if weights and args.method not in ("detector", "exemplar") else None,
+        "camera": _sha_file(args.camera) if args.camera else None,
+        "intrinsics": _sha_file(args.intrinsics) if args.intrinsics else None,
+        "pitch": args.pitch, "height_m": args.height_m,
+    }
+    return hashlib.sha256(json.dumps(rec, sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
+def already_done(final: Path, key: str) -> bool:
+    """``final`` holds every output and its mockup was made with ``key``."""
+    import json
+
+    if not all((final / f).is_file() for f in OUTPUTS):
+        return False
+    try:
+        return json.loads((final / "mockup.json").read_text()).get("inference", {}).get("run_key") == key
+    except (OSError, ValueError):
+        return False
+
+
+def _setup(args):
+    """Everything checkable: ``(context without the method, images, sizes)``."""
     out = _checks.out_folder(args.out)
     if args.pitch is not None:
         _checks.finite(args.pitch, "--pitch", -90, 90, lo_open=True, hi_open=True)
     _checks.finite(args.height_m, "--height-m", 0, _checks.MAX_HEIGHT_M, lo_open=True)
     images = _images(args.images)
     sizes = [_checks.check_image(p) for p in images]  # headers only
+    ctx = _models(args, out, sizes, images, load=False)
+    return ctx, images, sizes
+
+
+def _models(args, out, sizes=None, images=None, load: bool = True) -> dict:
+    """The checked options and (``load``) the method object (what a Dask worker rebuilds
+    too); ``ctx["load"]()`` builds the method later."""
     cfg = _config(args)
     fixed_camera = _checks.camera_file(args.camera, "--camera") if args.camera else None
     K = _checks.intrinsics_file(args.intrinsics, "--intrinsics") if args.intrinsics else None
@@ -221,14 +311,35 @@ def run(args: argparse.Namespace) -> int:
     classes = [c.strip() for c in args.classes.split(",") if c.strip()]
     if not classes:
         raise CLIError(f"--classes: no class named in {args.classes!r}")
-    if fixed_camera is not None:
+    if fixed_camera is not None and sizes is not None:
         for p, (W, H) in zip(images, sizes, strict=True):
             if fixed_camera.size != (W, H):
                 raise CLIError(f"--camera: the camera is {fixed_camera.width}x{fixed_camera.height} "
                                f"but {p.name} is {W}x{H}")
+    if getattr(args, "scheduler", None):
+        from seethrough_pgm.evaluation.distributed import check_scheduler
 
-    from tqdm import tqdm
+        try:
+            check_scheduler(args.scheduler)
+        except (ImportError, ValueError) as exc:
+            raise CLIError(f"--scheduler: {exc}") from None
+    from seethrough_pgm.baselines import METHODS
 
+    if args.method not in METHODS:
+        raise CLIError(f"--method: unknown method {args.method!r}; known: {', '.join(METHODS)}")
+    if args.method not in ("detector", "exemplar"):
+        cfg = {"no-pairwise": lambda c: c.replace(pairwise=False),
+               "single-iteration": lambda c: c.replace(iterations=1)}.get(args.method, lambda c: c)(cfg)
+    ctx = {"args": args, "out": out, "cfg": cfg, "fixed_camera": fixed_camera, "K": K,
+           "many": task_many(args)}
+    ctx["load"] = lambda: ctx.update(_method(args, cfg, classes))
+    if load:
+        ctx["load"]()
+    return ctx
+
+
+def _method(args, cfg, classes) -> dict:
+    """``{"objs": object classes, "st": the method}``; bad weights or classes are CLIErrors."""
     from seethrough_pgm.objects import ObjectClass
     from seethrough_pgm.pipeline import SeeThrough
 
@@ -236,49 +347,114 @@ def run(args: argparse.Namespace) -> int:
         objs = [ObjectClass.load(c) for c in classes]
     except (FileNotFoundError, ValueError) as exc:
         raise CLIError(f"--classes: {exc}") from None
-    from seethrough_pgm.baselines import METHODS, make_method
+    from seethrough_pgm.baselines import make_method
 
-    if args.method not in METHODS:
-        raise CLIError(f"--method: unknown method {args.method!r}; known: {', '.join(METHODS)}")
     detector = keypoint_detector_arg(args.weights, "--weights")
     try:
         if args.method in ("detector", "exemplar"):
             st = make_method(args.method)
         else:
-            cfg = {"no-pairwise": lambda c: c.replace(pairwise=False),
-                   "single-iteration": lambda c: c.replace(iterations=1)}.get(args.method, lambda c: c)(cfg)
             st = SeeThrough(objs, detector=detector, config=cfg)
     except FileNotFoundError as exc:
         raise CLIError(str(exc)) from None
-    many = len(images) > 1 or any(Path(i).is_dir() for i in args.images)
-    bar = tqdm(_read_images(images), total=len(images), desc="seethrough run", unit="image",
-               disable=not many, file=sys.stderr)
-    for p, img, size in bar:
-        final = out / p.stem if many else out
-        t0 = time.perf_counter()
-        camera, cam_work, how = _camera_for(args, img, size, fixed_camera, K)
-        t_cam = time.perf_counter() - t0
-        mockup = st.predict(img, cam_work)
-        from dataclasses import replace
+    return {"objs": objs, "st": st}
 
-        info = dict(mockup.inference)
-        info["camera_source"] = how
-        info["timings"] = {"camera": round(t_cam, 4), **info.get("timings", {})}
-        if cam_work is not camera:
-            info["working_size"] = [img.shape[1], img.shape[0]]
-            img = _input_size(img, size)  # the overlay is drawn in the input's pixels
-        mockup = replace(mockup, image=str(p), inference=info, camera=camera)
-        tmp = staging_dir(final)
+
+def process_image(ctx: dict, p: Path, key: str) -> str:
+    """Find the objects in one image and publish its output folder; returns the report line."""
+    from dataclasses import replace
+
+    args, objs, st = ctx["args"], ctx["objs"], ctx["st"]
+    final = ctx["out"] / p.stem if ctx["many"] else ctx["out"]
+    _, img, size = next(_read_images([p]))
+    t0 = time.perf_counter()
+    camera, cam_work, how = _camera_for(args, img, size, ctx["fixed_camera"], ctx["K"])
+    t_cam = time.perf_counter() - t0
+    mockup = st.predict(img, cam_work)
+    info = dict(mockup.inference)
+    info["camera_source"] = how
+    info["timings"] = {"camera": round(t_cam, 4), **info.get("timings", {})}
+    info["run_key"] = key
+    if cam_work is not camera:
+        info["working_size"] = [img.shape[1], img.shape[0]]
+        img = _input_size(img, size)  # the overlay is drawn in the input's pixels
+    mockup = replace(mockup, image=str(p), inference=info, camera=camera)
+    tmp = staging_dir(final)
+    try:
+        write_outputs(tmp, img, mockup, camera, objs)
+        publish(tmp, final)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    dt = time.perf_counter() - t0
+    ncand = sum(info.get("candidates", {}).values())
+    return (f"{p.name}: {mockup.summary()} from {ncand} candidates, camera {how}, "
+            f"{dt:.2f} s -> {final}")
+
+
+_WORKER: dict = {}
+
+
+def _worker_task(task):
+    """Dask worker side: one image (the method is built once per worker process)."""
+    import pickle
+
+    args, p, key = task
+    tag = pickle.dumps(vars(args), protocol=4)
+    if _WORKER.get("tag") != tag:
+        import torch
+
+        torch.set_num_threads(1)
+        _WORKER.clear()
+        _WORKER.update(tag=tag, ctx=_models(args, _checks.out_folder(args.out)))
+    return process_image(_WORKER["ctx"], p, key)
+
+
+def task_many(args) -> bool:
+    """Several images (or a folder): one sub-folder per image."""
+    return len(args.images) > 1 or any(Path(i).is_dir() for i in args.images)
+
+
+def run(args: argparse.Namespace) -> int:
+    # Everything checkable is checked here, before a model loads or an image decodes.
+    ctx, images, sizes = _setup(args)
+    from tqdm import tqdm
+
+    out, many = ctx["out"], ctx["many"]
+    clean_stale_staging(out if many else out.parent)
+    todo = []
+    for p in images:
+        final = out / p.stem if many else out
+        key = run_key(args, ctx["cfg"], p)
+        if already_done(final, key):  # a rerun resumes: this one is complete and current
+            print(f"{p.name}: done already -> {final}")
+        else:
+            todo.append((p, key))
+    if not todo:
+        return 0
+    if args.weights:  # bad weights are refused even where the cluster would load them
+        keypoint_detector_arg(args.weights, "--weights")
+    if getattr(args, "scheduler", None):
+        from seethrough_pgm.evaluation.distributed import map_tasks
+
+        args_plain = argparse.Namespace(**{k: v for k, v in vars(args).items() if k != "_run"})
+        args_plain.images = [str(i) for i in args.images]
         try:
-            write_outputs(tmp, img, mockup, camera, objs)
-            publish(tmp, final)
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
-        dt = time.perf_counter() - t0
-        ncand = sum(info.get("candidates", {}).values())
-        line = (f"{p.name}: {mockup.summary()} from {ncand} candidates, camera {how}, "
-                f"{dt:.2f} s -> {final}")
+            res = map_tasks(args.scheduler, _worker_task, [(args_plain, p, k) for p, k in todo],
+                            progress=many, desc="seethrough run",
+                            on_done=lambda task, line: tqdm.write(line, file=sys.stdout))
+        except ValueError as exc:
+            raise CLIError(f"--scheduler: {exc}") from None
+        if res["lost"]:
+            task, err = res["lost"][0]
+            print(f"seethrough run: {len(res['lost'])} image(s) failed on the cluster (first: "
+                  f"{task[1].name}: {err}); rerun to retry them", file=sys.stderr)
+            return 1
+        return 0
+    ctx["load"]()
+    bar = tqdm(todo, desc="seethrough run", unit="image", disable=not many, file=sys.stderr)
+    for p, key in bar:
+        line = process_image(ctx, p, key)
         if many:
             tqdm.write(line, file=sys.stdout)
         else:
