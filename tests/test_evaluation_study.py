@@ -332,3 +332,22 @@ def test_stale_results_are_left_out(tiny, tmp_path):
     files[0].write_text(json.dumps(d))
     ev = evaluate_study(tiny, out, ["single-iteration"])
     assert ev["stale"]["single-iteration"] == [files[0].stem] and len(ev["stems"]) == 1
+
+
+def test_killed_writers_temporaries_are_removed(tiny, tmp_path):
+    import os
+    import socket
+
+    out = tmp_path / "rep"
+    st = Study(tiny, out, ["detector"], detector="simulated", method_factory=lambda n: TruthMethod(tiny))
+    d = st.method_dir("detector")
+    d.mkdir(parents=True)
+    host = socket.gethostname()
+    dead = d / f".00000.json.{host}.999999999.tmp"
+    live = d / f".00001.json.{host}.{os.getppid()}.tmp"  # a live process, not ours
+    other = d / ".00002.json.elsewhere.999999999.tmp"
+    for f in (dead, live, other):
+        f.write_text("{half")
+    st.run(progress=False)
+    assert not dead.exists() and live.exists() and other.exists()
+    assert st.status()["detector"]["done"] == 3

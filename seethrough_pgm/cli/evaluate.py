@@ -131,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         status = study.status()
     failing = [(m, stem, err) for m, s in status.items() for stem, err in s["errors"].items()]
+    failing += [("cluster", stem, err) for stem, err in study.lost]
     from seethrough_pgm.evaluation.report import write_report
 
     try:

@@ -445,6 +445,7 @@ def run(args: argparse.Namespace) -> int:
                             on_done=lambda task, line: tqdm.write(line, file=sys.stdout))
         except ValueError as exc:
             raise CLIError(f"--scheduler: {exc}") from None
+        clean_stale_staging(out if many else out.parent)  # a killed worker's, on this host
         if res["lost"]:
             task, err = res["lost"][0]
             print(f"seethrough run: {len(res['lost'])} image(s) failed on the cluster (first: "

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from seethrough_pgm.atomic import write_json, write_text
+from seethrough_pgm.atomic import write_json
 
 __all__ = [
     "BASELINES",
@@ -199,6 +199,47 @@ def held_out_family(data: str | Path) -> str:
     return str(fam)
 
 
+def _write_cache(path: Path, text: str) -> None:
+    """Atomic write of a cache file; the temporary is named after this host and process
+    (``.<name>.<host>.<pid>.tmp``) so a later run can remove a killed writer's leftovers."""
+    import os
+    import socket
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{socket.gethostname()}.{os.getpid()}.tmp")
+    with open(tmp, "w") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def clean_stale_temporaries(folder: Path) -> list[Path]:
+    """Remove the temporaries of dead writers on this host in ``folder``; returns them."""
+    import os
+    import socket
+
+    host = socket.gethostname()
+    gone = []
+    if not folder.is_dir():
+        return gone
+    for f in folder.glob(".*.tmp"):
+        parts = f.name.rsplit(".", 3)  # [.name, host, pid, tmp]
+        if len(parts) != 4 or parts[1] != host or not parts[2].isdigit():
+            continue
+        pid = int(parts[2])
+        try:
+            os.kill(pid, 0)
+            continue  # a live writer
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue
+        f.unlink(missing_ok=True)
+        gone.append(f)
+    return gone
+
+
 def _plain_params(obj) -> dict:
     """A method object's scalar settings (its full configuration where it has no
     ``get_params``): public attributes that are numbers, strings or booleans."""
@@ -279,6 +320,8 @@ class Study:
         self._pipeline = None
         self._baselines: dict[str, Any] = {}
         self._data_key: dict | None = None
+        #: (stem, error) of images whose cluster task was lost in the last run (not cached)
+        self.lost: list[tuple[str, str]] = []
         self._keys: dict[str, str] = {}
 
     def spec(self) -> dict:
@@ -467,15 +510,15 @@ class Study:
                         "detector": self.detector_name}
         mk = replace(mockup, inference=inf, image=str(item.image.name))
         p = self.cache_path(method, item.stem)
-        write_text(p, json.dumps(mk.to_dict(), indent=1, sort_keys=True, allow_nan=False,
-                                 default=_json_default) + "\n")
+        _write_cache(p, json.dumps(mk.to_dict(), indent=1, sort_keys=True, allow_nan=False,
+                                   default=_json_default) + "\n")
         with contextlib.suppress(FileNotFoundError):  # an earlier failure, now retried
             p.with_suffix(".error").unlink()
 
     def _save_error(self, method: str, stem: str, exc: BaseException) -> None:
         p = self.cache_path(method, stem).with_suffix(".error")
         line = f"{type(exc).__name__}: {exc}".splitlines()[0] if str(exc) else type(exc).__name__
-        write_text(p, line + "\n")
+        _write_cache(p, line + "\n")
 
     def items(self, limit: int | None = None, order_seed: int | None = 0) -> list[StudyItem]:
         return load_items(self.data, limit, order_seed)
@@ -499,11 +542,16 @@ class Study:
         items = self.items(limit, order_seed)
         self.prepare()
         self._check_record()
+        for m in self.methods:  # what a killed run was writing
+            clean_stale_temporaries(self.method_dir(m))
         mine = items[i::n]
         if scheduler is not None:
             from seethrough_pgm.evaluation.distributed import run_study
 
-            run_study(self, mine, scheduler, progress=progress, deadline=deadline)
+            res = run_study(self, mine, scheduler, progress=progress, deadline=deadline)
+            for m in self.methods:  # what a worker killed on this host was writing
+                clean_stale_temporaries(self.method_dir(m))
+            self.lost = [(it.stem, err) for it, err in ((a[1], e) for a, e in res["lost"])]
             return self.status(items)
         bar = tqdm(mine, desc="evaluate", unit="img", disable=not progress)
         for it in bar:
