@@ -233,3 +233,11 @@ def test_train_v2_smoke_resume_and_load(tmp_path):
     assert det.heatmaps(np.zeros((96, 128, 3), np.uint8)).maps.shape == (8, 9, 12)
     res2 = train_v2(data, out, cfg, mcfg, cache_dir=tmp_path / "cache", log=lambda s: None)
     assert res2["history"][-1]["steps"] == 4 and len(res2["history"]) == 2  # resumed
+
+
+def test_public_names_exist():
+    import importlib
+
+    for mod in ("backbone", "model_v2", "train_v2"):
+        m = importlib.import_module(f"seethrough_pgm.keypoints.{mod}")
+        assert m.__all__ and all(hasattr(m, n) for n in m.__all__), mod

@@ -118,3 +118,10 @@ def test_cli_generator_flag(tmp_path, capsys):
     assert main(["synth", "--n", "1", "--size", "96x72", "--out", str(tmp_path / "y"),
                  "--generator", "synth-2", "--quiet"]) == 0
     assert json.loads((tmp_path / "y" / "manifest.json").read_text())["generator_version"] == "synth-2"
+
+
+def test_public_names_exist():
+    from seethrough_pgm.synth import distractors, looks
+
+    for m in (looks, distractors):
+        assert m.__all__ and all(hasattr(m, n) for n in m.__all__), m.__name__

@@ -39,7 +39,7 @@ from PIL import Image, ImageFilter
 from seethrough_pgm.schema import Annotation, Scene
 
 __all__ = ["GENERATOR", "GENERATORS", "sample_image_v2", "restyle", "texture_sources",
-           "P_CHAIR_FREE", "sampler"]
+           "P_CHAIR_FREE", "sampler", "contact_sheet"]
 
 GENERATOR = "synth-2"
 #: Every generator version a dataset may be written with.
