@@ -267,8 +267,10 @@ class SceneMockup:
         )
 
     def save(self, path: str | Path) -> None:
-        """Write JSON (NaN-free, stable key order)."""
-        Path(path).write_text(json.dumps(self.to_dict(), indent=1, sort_keys=True, allow_nan=False) + "\n")
+        """Write JSON (NaN-free, stable key order), atomically."""
+        from seethrough_pgm.atomic import write_text
+
+        write_text(path, json.dumps(self.to_dict(), indent=1, sort_keys=True, allow_nan=False) + "\n")
 
     @classmethod
     def load(cls, path: str | Path) -> SceneMockup:

@@ -264,8 +264,10 @@ class ExemplarBank:
                             view=np.full(len(self), -1) if self.view is None else self.view,
                             mu=np.full(36, np.nan, np.float32) if self.mu is None else self.mu)
         tmp.replace(p)
-        p.with_suffix(".json").write_text(json.dumps({**self.meta, "threshold": self.threshold},
-                                                     indent=1, sort_keys=True) + "\n")
+        from seethrough_pgm.atomic import write_text
+
+        write_text(p.with_suffix(".json"), json.dumps({**self.meta, "threshold": self.threshold},
+                                                      indent=1, sort_keys=True) + "\n")
 
     @classmethod
     def load(cls, path: str | Path) -> ExemplarBank:

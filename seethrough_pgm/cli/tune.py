@@ -76,9 +76,11 @@ def run(args: argparse.Namespace) -> int:
     except ImportError as exc:  # optuna, an optional extra: tune() says how to install it
         raise CLIError(str(exc)) from None
     cfg = (base or InferenceConfig()).replace(**res["best"])
+    from seethrough_pgm.atomic import atomic_path, write_text
+
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    cfg.save(out)
+    with atomic_path(out) as tmp:  # a reader never sees half a config
+        cfg.save(tmp)
     record = dict(res)
     record["command"] = "seethrough " + " ".join(shlex.quote(a) for a in sys.argv[1:]) \
         if Path(sys.argv[0]).name in ("seethrough", "__main__.py") else None
@@ -88,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
 
         record["detector"] = (f"weights {args.keypoints} sha256 "
                               f"{hashlib.sha256(Path(args.keypoints).read_bytes()).hexdigest()[:16]}")
-    out.with_name(out.stem + ".tuning.json").write_text(json.dumps(record, indent=1, default=float) + "\n")
+    write_text(out.with_name(out.stem + ".tuning.json"), json.dumps(record, indent=1, default=float) + "\n")
     print(f"LocAng F1 on {len(res['scenes'])} val scenes: {res['baseline_f1']:.3f} (base) -> "
           f"{res['best_f1']:.3f} (tuned, {res['n_trials']} trials); wrote {out}")
     return 0
