@@ -10,7 +10,8 @@ rebuilds one and ``seethrough render`` re-renders a synth-2 annotation), and pla
   (tall), ``shelf`` (open bookshelf: sides, boards, coloured books), ``counter`` (sideboard on
   legs), ``bed`` (frame, mattress, headboard, pillow), ``radiator``;
 - free on the floor: ``box`` (cardboard, plausible proportions, sometimes stacked two high),
-  ``bag`` (a rounded bag with a handle), ``lamp`` (a floor lamp: base, pole, shade), ``bin``;
+  ``bag`` (a rounded bag with a handle), ``lamp`` (a floor lamp: base, pole, shade), ``bin``,
+  ``stool`` (backless, low or bar height: seat and legs like a chair's, no back; a negative);
 
 never overlapping another object's collision boxes, inside the room, and not within 0.3 m of
 the camera plane (as :func:`~seethrough_pgm.synth.render.sample_view` keeps the scene's own).
@@ -27,7 +28,7 @@ from seethrough_pgm.schema import Pose, Scene, SceneObject
 __all__ = ["CLUTTER_STYLES", "WALL_STYLES", "FLOOR_STYLES", "build_clutter", "add_clutter"]
 
 WALL_STYLES: tuple[str, ...] = ("cabinet", "wardrobe", "shelf", "counter", "bed", "radiator")
-FLOOR_STYLES: tuple[str, ...] = ("box", "bag", "lamp", "bin")
+FLOOR_STYLES: tuple[str, ...] = ("box", "bag", "lamp", "bin", "stool")
 CLUTTER_STYLES: tuple[str, ...] = WALL_STYLES + FLOOR_STYLES
 
 
@@ -134,6 +135,23 @@ def build_clutter(rng: np.random.Generator, style: str):
     elif style == "bin":
         r, h = u(0.12, 0.2), u(0.3, 0.5)
         m.tube([0, 0, 0], [0, h, 0], r, "pot", n=12)
+    elif style == "stool":  # backless: a negative for the chair channels (seat, legs, no back)
+        h = u(0.42, 0.5) if rng.random() < 0.6 else u(0.62, 0.78)
+        r = u(0.15, 0.2)
+        n_leg = int(rng.integers(3, 5))
+        part = "metal" if rng.random() < 0.5 else "frame"
+        if rng.random() < 0.5:
+            m.tube([0, h - 0.04, 0], [0, h, 0], r, "seat", n=12)
+        else:
+            m.box([-r, h - 0.04, -r], [r, h, r], "seat")
+        for k in range(n_leg):
+            a = 2 * math.pi * (k + 0.5) / n_leg
+            top = np.array([0.7 * r * math.cos(a), h - 0.04, 0.7 * r * math.sin(a)])
+            bot = np.array([1.1 * r * math.cos(a), 0.0, 1.1 * r * math.sin(a)])
+            m.tube(bot, top, 0.015, part, n=6)
+        if h > 0.6:  # a footrest ring
+            m.tube([-0.9 * r, h * 0.35, 0], [0.9 * r, h * 0.35, 0], 0.01, part, n=5)
+            m.tube([0, h * 0.35, -0.9 * r], [0, h * 0.35, 0.9 * r], 0.01, part, n=5)
     else:
         raise ValueError(f"unknown clutter style {style!r}; known: {list(CLUTTER_STYLES)}")
     return m, {}, {}
