@@ -233,6 +233,12 @@ def test_train_v2_smoke_resume_and_load(tmp_path):
     assert det.heatmaps(np.zeros((96, 128, 3), np.uint8)).maps.shape == (8, 9, 12)
     res2 = train_v2(data, out, cfg, mcfg, cache_dir=tmp_path / "cache", log=lambda s: None)
     assert res2["history"][-1]["steps"] == 4 and len(res2["history"]) == 2  # resumed
+    # the device path (what CUDA runs) on the CPU: augmentation and targets in torch
+    dcfg = TrainV2Config(max_steps=1, batch_size=2, pretrained=False, device="cpu", threads=1,
+                         device_augment=True)
+    res3 = train_v2(data, tmp_path / "dev" / "v2.pt", dcfg, mcfg, cache_dir=tmp_path / "cache",
+                    log=lambda s: None)
+    assert res3["history"][-1]["steps"] == 1 and np.isfinite(res3["history"][-1]["loss"])
 
 
 def test_public_names_exist():
@@ -241,3 +247,32 @@ def test_public_names_exist():
     for mod in ("backbone", "model_v2", "train_v2"):
         m = importlib.import_module(f"seethrough_pgm.keypoints.{mod}")
         assert m.__all__ and all(hasattr(m, n) for n in m.__all__), mod
+
+
+def test_torch_targets_match_numpy_and_augmentation_geometry():
+    from seethrough_pgm.keypoints.train import TrainConfig
+    from seethrough_pgm.keypoints.train_v2 import augment_torch, make_targets_v2, targets_torch
+
+    rng = np.random.default_rng(0)
+    pts = torch.from_numpy(rng.uniform(-10, 330, (2, 3, 16, 2)).astype(np.float32))
+    pts[0, 1] = float("nan")
+    pts[1, 2, :5] = float("nan")
+    classes = (("chair", CHAIR_KEYPOINTS), ("table", TABLE_KEYPOINTS))
+    kn, cn = make_targets_v2(pts, (30, 40), 8, 1.0, classes, 2.0)
+    kt, ct = targets_torch(pts, (30, 40), 8, 1.0, classes, 2.0)
+    assert torch.allclose(kn, kt, atol=1e-5) and torch.allclose(cn.float(), ct, atol=1e-5)
+    # the device augmentation moves keypoints with the pixels (photometric noise off)
+    cfg = TrainConfig(jpeg_p=0.0, blur_p=0.0, noise_max=0.0, grey_p=0.0)
+    img = np.zeros((4, 96, 128, 3), np.uint8)
+    p = np.full((4, 1, 8, 2), np.nan, np.float32)
+    for b in range(4):
+        x0, y0 = 30 + 15 * b, 40 + 5 * b
+        img[b, y0 - 1:y0 + 2, x0 - 1:x0 + 2] = 255
+        p[b, 0, 0] = (x0, y0)
+    perm = list(range(8))
+    x, q = augment_torch(torch.from_numpy(img), p, cfg, np.random.default_rng(3), perm)
+    assert x.shape == (4, 3, 96, 128) and q.shape == (4, 1, 8, 2)
+    for b in range(4):
+        m = x[b].sum(0)
+        yy, xx = divmod(int(m.argmax()), m.shape[1])
+        assert abs(xx - float(q[b, 0, 0, 0])) <= 1.5 and abs(yy - float(q[b, 0, 0, 1])) <= 1.5

@@ -64,7 +64,8 @@ from .train import (
     save_weights,
 )
 
-__all__ = ["TrainV2Config", "train_v2", "make_targets_v2", "main"]
+__all__ = ["TrainV2Config", "train_v2", "make_targets_v2", "targets_torch", "gauss_maps_torch",
+           "augment_torch", "main"]
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,10 @@ class TrainV2Config:
     seed: int = 0
     threads: int = 1
     device: str = "auto"  # auto | cpu | cuda
+    #: augmentation and targets as torch ops on the training device (None: on CUDA only; the
+    #: CPU path is train.py's own augmentation, so a CPU run keeps the shipped recipe's)
+    device_augment: bool | None = None
+    amp: bool = True  # bfloat16 autocast on CUDA
     freeze_bn: bool = True
     pretrained: bool = True  # ImageNet encoder on a fresh run (needs the 'perception' extra)
     checkpoint_minutes: float = 3.0
@@ -132,6 +137,112 @@ def make_targets_v2(points: torch.Tensor, map_shape: tuple[int, int], stride: in
     ct = keypoint_maps(cen, map_shape, centre_sigma)  # [B, M, n_cls, h, w]
     ct = ct.max(axis=1) if ct.shape[1] else ct.sum(axis=1)
     return torch.from_numpy(kp), torch.from_numpy(ct)
+
+
+def gauss_maps_torch(points: torch.Tensor, shape: tuple[int, int], sigma: float) -> torch.Tensor:
+    """:func:`~seethrough_pgm.keypoints.maps.keypoint_maps` in torch, maximum over objects:
+    ``[B, M, K, 2]`` map-pixel points (NaN = absent) -> ``[B, K, h, w]``, on their device."""
+    h, w = shape
+    B, M, K, _ = points.shape
+    if M == 0:
+        return points.new_zeros((B, K, h, w))
+    miss = torch.isnan(points).any(-1)
+    x = torch.where(miss, 0.0, points[..., 0])[..., None]
+    y = torch.where(miss, 0.0, points[..., 1])[..., None]
+    inv = -0.5 / (sigma * sigma)
+    gx = torch.exp(inv * (torch.arange(w, device=points.device, dtype=points.dtype) - x) ** 2)
+    gy = torch.exp(inv * (torch.arange(h, device=points.device, dtype=points.dtype) - y) ** 2)
+    gy = torch.where(miss[..., None], 0.0, gy)
+    return (gy[..., :, None] * gx[..., None, :]).amax(1)
+
+
+def targets_torch(points: torch.Tensor, map_shape, stride: int, sigma: float, classes=None,
+                  centre_sigma: float = 2.0):
+    """:func:`make_targets_v2` in torch on the points' device."""
+    mp = (points + 0.5) / float(stride) - 0.5
+    kt = gauss_maps_torch(mp, map_shape, sigma)
+    if classes is None:
+        return kt, None
+    cens, s = [], 0
+    for _, names in classes:
+        sl = mp[:, :, s:s + len(names)]
+        s += len(names)
+        ok = ~torch.isnan(sl).any(-1)
+        n = ok.sum(-1, keepdim=True)
+        c = torch.where(ok[..., None], sl, 0.0).sum(2) / n.clamp(min=1)
+        cens.append(torch.where(n >= 2, c, torch.nan))
+    return kt, gauss_maps_torch(torch.stack(cens, 2), map_shape, centre_sigma)
+
+
+def augment_torch(imgs: torch.Tensor, points: np.ndarray, cfg: TrainConfig,
+                  rng: np.random.Generator, perm: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """``train._augment``'s augmentation as torch ops on ``imgs``' device (uint8 ``[B, h, w,
+    3]``): the same draws of zoom, shift, flip, saturation, white balance, contrast,
+    brightness, gamma, greyscale, blur, noise and JPEG (JPEG on the CPU for the images drawn);
+    noise from a device generator seeded from ``rng``. Returns float images in [0, 1] and
+    points ``[B, M, C, 2]`` (on the device)."""
+    import io
+
+    from PIL import Image
+    from torch.nn import functional as F
+
+    dev = imgs.device
+    B, h, w, _ = imgs.shape
+    sel = np.nonzero(rng.random(B) < cfg.jpeg_p)[0]
+    if len(sel):
+        cpu = imgs[torch.from_numpy(sel).to(dev)].cpu().numpy()
+        for j in range(len(sel)):
+            buf = io.BytesIO()
+            Image.fromarray(cpu[j]).save(buf, format="JPEG", quality=int(rng.integers(25, 90)))
+            buf.seek(0)
+            cpu[j] = np.asarray(Image.open(buf).convert("RGB"))
+        imgs = imgs.clone()
+        imgs[torch.from_numpy(sel).to(dev)] = torch.from_numpy(cpu).to(dev)
+    x = imgs.permute(0, 3, 1, 2).float() / 255.0
+    s = np.exp(rng.uniform(np.log(cfg.zoom[0]), np.log(cfg.zoom[1]), B))
+    flip = (rng.random(B) < 0.5) if cfg.flip else np.zeros(B, bool)
+    fx = np.where(flip, -1.0, 1.0)
+    lim = np.abs(1 - 1 / s) + 0.1
+    tx, ty = rng.uniform(-lim, lim), rng.uniform(-lim, lim)
+    theta = np.zeros((B, 2, 3), np.float32)
+    theta[:, 0, 0], theta[:, 1, 1], theta[:, 0, 2], theta[:, 1, 2] = fx / s, 1 / s, tx, ty
+    grid = F.affine_grid(torch.from_numpy(theta).to(dev), (B, 3, h, w), align_corners=False)
+    x = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    pts = points.astype(np.float64)
+    xn, yn = (2 * pts[..., 0] + 1) / w - 1, (2 * pts[..., 1] + 1) / h - 1
+    xo = fx[:, None, None] * s[:, None, None] * (xn - tx[:, None, None])
+    yo = s[:, None, None] * (yn - ty[:, None, None])
+    pts = np.stack([((xo + 1) * w - 1) / 2, ((yo + 1) * h - 1) / 2], -1)
+    if flip.any():
+        pts[flip] = pts[flip][:, :, perm]
+
+    def u(lo, hi, shape=(B, 1, 1, 1)):
+        return torch.from_numpy(rng.uniform(lo, hi, shape).astype(np.float32)).to(dev)
+
+    grey = x.mean(1, keepdim=True)
+    x = grey + (x - grey) * u(0.4, 1.6)
+    x = x * u(0.85, 1.15, (B, 3, 1, 1))
+    mean = x.mean((1, 2, 3), keepdim=True)
+    x = mean + (x - mean) * u(0.6, 1.4)
+    x = x * u(0.6, 1.4)
+    x = x.clamp(0, 1) ** u(0.7, 1.4)
+    g = torch.from_numpy(rng.random(B) < cfg.grey_p).to(dev)
+    x = torch.where(g[:, None, None, None], x.mean(1, keepdim=True).expand(-1, 3, -1, -1), x)
+    bl = torch.from_numpy(rng.random(B) < cfg.blur_p).to(dev)
+    if bool(bl.any()):
+        sig = float(rng.uniform(0.5, 1.2))
+        k = torch.exp(-0.5 * (torch.arange(-2, 3, dtype=torch.float32, device=dev) / sig) ** 2)
+        k = k / k.sum()
+        xb = F.conv2d(F.pad(x, (2, 2, 0, 0), mode="replicate"), k.view(1, 1, 1, 5).repeat(3, 1, 1, 1),
+                      groups=3)
+        xb = F.conv2d(F.pad(xb, (0, 0, 2, 2), mode="replicate"), k.view(1, 1, 5, 1).repeat(3, 1, 1, 1),
+                      groups=3)
+        x = torch.where(bl[:, None, None, None], xb, x)
+    gen = torch.Generator(device=dev)
+    gen.manual_seed(int(rng.integers(1 << 62)))
+    noise = torch.randn(x.shape, generator=gen, device=dev)
+    x = (x + noise * u(0.0, cfg.noise_max)).clamp(0, 1)
+    return x, torch.from_numpy(pts.astype(np.float32)).to(dev)
 
 
 def _device(name: str) -> torch.device:
@@ -241,10 +352,15 @@ def train_v2(data, out, config: TrainV2Config, model_config: EfficientKeypointCo
     perm = flip_permutation(cfg.channels, cfg.channel_classes)
     aug = config.augmentation()
     bs = min(config.batch_size, len(tdata))
+    on_dev = (dev.type == "cuda") if config.device_augment is None else bool(config.device_augment)
+    amp = bool(config.amp and dev.type == "cuda")
+    # the training images once on the device (uint8: 12k images of 320x240 are 2.8 GB)
+    dev_images = torch.from_numpy(tdata.images).to(dev) if on_dev else None
     steps_per_epoch = max(1, len(tdata) // bs)
     log(f"model v2: {count_parameters(model) / 1e6:.2f} M parameters, {cfg.num_channels} "
         f"channels, input {iw}x{ih}, stride {cfg.stride}; train {len(tdata)} images, val "
-        f"{len(vdata)}; device {dev}" + (f", {torch.get_num_threads()} threads" if dev.type == "cpu" else ""))
+        f"{len(vdata)}; device {dev}" + (f", {torch.get_num_threads()} threads" if dev.type == "cpu" else "")
+        + f"; augmentation on the {'device' if on_dev else 'CPU'}" + (", bf16 autocast" if amp else ""))
 
     budget_s = config.minutes * 60 if config.minutes else None
     max_epochs = config.epochs if config.epochs else (None if budget_s or config.max_steps else 1)
@@ -279,14 +395,22 @@ def train_v2(data, out, config: TrainV2Config, model_config: EfficientKeypointCo
         model.train()
         if config.freeze_bn:
             _freeze_bn(model)
-        x, pts = _augment(tdata.images[idx], tdata.points[idx], aug, rng, perm)
-        kt, ct = make_targets_v2(pts, map_shape, cfg.stride, config.sigma,
-                                 cfg.classes if cfg.centre else None, config.centre_sigma)
+        centre = cfg.classes if cfg.centre else None
+        if on_dev:
+            x, pts = augment_torch(dev_images[torch.from_numpy(idx).to(dev)], tdata.points[idx],
+                                   aug, rng, perm)
+            kt, ct = targets_torch(pts, map_shape, cfg.stride, config.sigma, centre,
+                                   config.centre_sigma)
+        else:
+            x, pts = _augment(tdata.images[idx], tdata.points[idx], aug, rng, perm)
+            kt, ct = make_targets_v2(pts, map_shape, cfg.stride, config.sigma, centre,
+                                     config.centre_sigma)
         xin = ((x - 0.45) / 0.25).to(dev).contiguous(memory_format=torch.channels_last)
-        kl, cl = model.forward_heads(xin)
-        loss = quality_focal_loss(kl, kt.to(dev))
+        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
+            kl, cl = model.forward_heads(xin)
+        loss = quality_focal_loss(kl.float(), kt.to(dev))
         if cl is not None:
-            loss = loss + config.centre_weight * quality_focal_loss(cl, ct.to(dev))
+            loss = loss + config.centre_weight * quality_focal_loss(cl.float(), ct.to(dev))
         for g in opt.param_groups:
             g["lr"] = lr * g.get("lr_scale", 1.0)
         opt.zero_grad(set_to_none=True)
@@ -415,6 +539,9 @@ def main(argv=None) -> int:
     ap.add_argument("--init", help="v2 weights to start from (no checkpoint)")
     ap.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
     ap.add_argument("--checkpoint-minutes", type=float, default=3.0)
+    ap.add_argument("--augment-on", default="auto", choices=["auto", "device", "cpu"],
+                    help="where augmentation and targets run (auto: the device on CUDA)")
+    ap.add_argument("--no-amp", action="store_true", help="no bfloat16 autocast on CUDA")
     args = ap.parse_args(argv)
     try:
         classes = tuple((c, known[c]) for c in args.classes.split(",") if c)
@@ -431,7 +558,9 @@ def main(argv=None) -> int:
                         batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                         threads=args.threads, device=args.device,
                         pretrained=not args.no_pretrained,
-                        checkpoint_minutes=args.checkpoint_minutes)
+                        checkpoint_minutes=args.checkpoint_minutes,
+                        device_augment={"auto": None, "device": True, "cpu": False}[args.augment_on],
+                        amp=not args.no_amp)
     out = Path(args.out)
     ckpt = Path(args.checkpoint) if args.checkpoint else None
     cache = args.cache or str((ckpt or out.with_name(out.name + ".ckpt")).parent)
