@@ -83,8 +83,7 @@ class PgmpyMplp(Solver):
         return _has("pgmpy")
 
     def _solve(self, graph: CompiledGraph, init, run: Run) -> Outcome:
-        import pgmpy.inference  # noqa: F401  imported here, so a forked child does not pay it
-
+        # pgmpy is imported in the child (its import alone can take seconds: inside the limit)
         return _in_child(self._mplp, (graph,), run, graph, init)
 
     def _mplp(self, graph: CompiledGraph) -> Outcome:
@@ -159,8 +158,6 @@ class Toulbar2(Solver):
             raise ValueError(f"solver 'toulbar2': parameter resolution must be 0..9, got {self.resolution!r}")
 
     def _solve(self, graph: CompiledGraph, init, run: Run) -> Outcome:
-        import pytoulbar2  # noqa: F401  imported here, so a forked child does not pay it
-
         left = run.time_left()
         # toulbar2's timer: whole CPU seconds; the child is killed at the wall-clock limit
         cpu = 0 if left is None else max(1, math.ceil(left))
@@ -257,26 +254,35 @@ def _toulbar2_solve(graph: CompiledGraph, resolution: int, seed: int, cpu: int) 
                        stop_reason=StopReason.COMPLETED)
     if graph.constant:
         cfn.AddFunction([], float(graph.constant))
+    import time
+
+    c0 = time.process_time()
     sol = cfn.Solve(timeLimit=int(cpu))
+    used = time.process_time() - c0
+    # Solve() hides toulbar2's own "search completed" flag; its timer is the only thing that
+    # stops it early, so a search that used less CPU than the timer allows ran to the end
+    # (optimum proven, or no solution exists). GetDDualBound() is a valid lower bound but not
+    # updated once the search completes, so it is used only for unfinished runs.
+    completed = cpu == 0 or used < 0.95 * cpu
     dual = float(cfn.GetDDualBound())
     # costs are rounded to 10**-resolution per entry: the optimum of the rounded problem is
     # within half a unit per table of the true one
     q = 0.5 * 10.0 ** (-resolution) * (n_tables + 1)
-    info = {"quantization_error": q, "toulbar2_dual_bound": dual, "toulbar2_nodes": int(cfn.GetNbNodes())}
+    info = {"quantization_error": q, "toulbar2_dual_bound": dual,
+            "toulbar2_nodes": int(cfn.GetNbNodes()), "toulbar2_cpu": used}
+    finite_dual = dual - q if abs(dual) < 1e12 else None  # toulbar2's top means "no bound"
     if sol is None:
-        if math.isinf(dual) and dual > 0:
+        if completed:
             return Outcome(np.zeros(n, np.int64), Status.INFEASIBLE, bound=np.inf, info=info,
                            stop_reason=StopReason.COMPLETED)
-        # no solution and not proven: the time ran out
-        return Outcome(graph.unary_argmin(), Status.UNKNOWN, bound=dual - q, info=info,
+        return Outcome(graph.unary_argmin(), Status.UNKNOWN, bound=finite_dual, info=info,
                        stop_reason=StopReason.TIME_LIMIT)
     x = np.asarray(sol[0], dtype=np.int64)
     ub = float(sol[1])
     info["toulbar2_cost"] = ub
-    proven = dual >= ub - 0.5 * 10.0 ** (-resolution)
-    status = Status.OPTIMAL if proven else Status.FEASIBLE
-    stop = StopReason.COMPLETED if proven else StopReason.TIME_LIMIT
-    return Outcome(x, status, bound=dual - q, info=info, stop_reason=stop)
+    if completed:
+        return Outcome(x, Status.OPTIMAL, bound=ub - q, info=info, stop_reason=StopReason.COMPLETED)
+    return Outcome(x, Status.FEASIBLE, bound=finite_dual, info=info, stop_reason=StopReason.TIME_LIMIT)
 
 
 @register

@@ -353,8 +353,9 @@ class Solver:
 
         One rule from the signature's defaults: ``time_limit`` and ``*_time_limit`` are None
         or finite > 0 (seconds); a parameter whose default is a bool takes a bool; an int
-        default takes an integer >= 0 (``seed``: any integer); a float default (or None
-        default) takes a finite number >= 0. Subclasses extend it for tighter ranges.
+        default takes an integer >= 0 (``seed``: any integer); a float default takes a finite
+        number >= 0; a number given where the default is None must be finite. Subclasses
+        extend it for tighter ranges.
         """
         sig = inspect.signature(type(self).__init__)
         for k in self.param_names():
@@ -380,13 +381,14 @@ class Solver:
                     raise ValueError(f"{where} must be an integer, got {v!r}")
                 if k != "seed" and v < 0:
                     raise ValueError(f"{where} must be >= 0, got {v!r}")
-            elif isinstance(d, float) or (d is None and isinstance(v, numbers.Real)):
-                if v is None and d is None:
-                    continue
+            elif isinstance(d, float):
                 if isinstance(v, bool) or not isinstance(v, numbers.Real):
                     raise ValueError(f"{where} must be a number, got {v!r}")
                 if not math.isfinite(float(v)) or float(v) < 0:
                     raise ValueError(f"{where} must be a finite number >= 0, got {v!r}")
+            elif d is None and isinstance(v, numbers.Real) and not isinstance(v, bool):
+                if not math.isfinite(float(v)):
+                    raise ValueError(f"{where} must be a finite number, got {v!r}")
 
     def get_params(self) -> dict[str, Any]:
         """The constructor's hyper-parameters and their current values."""

@@ -3,7 +3,7 @@
 :func:`check` is what :meth:`solvers.Solver.solve` runs before any solver: can the hard
 constraints alone be met? Free when the graph has none; then a few obvious labelings (``init``,
 the unary argmin, all zeros); only if none is feasible, a CP-SAT feasibility search (no
-objective) within the time left. A conclusive answer is cached on the compiled graph, so
+objective, two workers) within the time left. A conclusive answer is cached on the compiled graph, so
 nested solves (``decompose``, ``hybrid``) and repeated calls pay once.
 
 :func:`repair` keeps a feasible labeling as it is; otherwise it asks CP-SAT for the feasible
@@ -66,13 +66,13 @@ def check(
     if ok.any():
         res = Feasibility(FeasibilityStatus.FEASIBLE, cands[int(np.argmax(ok))].copy(), "trivial")
     else:
-        res = _cpsat_feasible(graph, cands[-2], time_limit, seed)
+        res = _cpsat_feasible(graph, time_limit, seed)
     if res.status != FeasibilityStatus.UNKNOWN:
         graph.__dict__[_CACHE_KEY] = res  # frozen dataclass: the instance dict still caches
     return res
 
 
-def _cpsat_feasible(graph: CompiledGraph, hint, time_limit, seed) -> Feasibility:
+def _cpsat_feasible(graph: CompiledGraph, time_limit, seed) -> Feasibility:
     try:
         from ortools.sat.python import cp_model
 
@@ -82,11 +82,14 @@ def _cpsat_feasible(graph: CompiledGraph, hint, time_limit, seed) -> Feasibility
     if time_limit is not None and time_limit <= 0:
         return Feasibility(FeasibilityStatus.UNKNOWN, None, "no time left")
     b = CpModelBuilder(graph, with_objective=False)
-    b.add_hint(hint)
     s = cp_model.CpSolver()
     if time_limit is not None:
         s.parameters.max_time_in_seconds = float(time_limit)
-    s.parameters.num_workers = 1
+    # two workers and no hint: measured on 1000 three-state variables with 7000 forbidden
+    # pairs, one worker (with or without a hint) finds nothing in 5 s, two find a labeling in
+    # 0.5 s (the second runs CP-SAT's feasibility-jump local search). Only reached when the
+    # obvious labelings all break a constraint.
+    s.parameters.num_workers = 2
     s.parameters.random_seed = int(seed)
     st = s.solve(b.model)
     if st in (cp_model.OPTIMAL, cp_model.FEASIBLE):
