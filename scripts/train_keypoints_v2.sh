@@ -22,15 +22,17 @@ DATA=${1:-data/kp2}
 RUN=${2:-runs/kp_v2}
 THREADS=${THREADS:-1}
 JOBS=${JOBS:-1}
+SEETHROUGH=${SEETHROUGH:-seethrough}   # "python3 -m seethrough_pgm.cli" where it is not installed
+CACHE=${CACHE:-$RUN/cache}             # decoded-dataset cache (.npz, ~0.23 MB per image)
 mkdir -p "$DATA" "$RUN"
 
 if [[ "${SMOKE:-0}" == "1" ]]; then
   # smoke: 64 + 16 synth-2 images, 4 minutes of training on one thread
-  seethrough synth --generator synth-2 --n 64 --seed 0 --split train --out "$DATA/train" --quiet
-  seethrough synth --generator synth-2 --n 16 --seed 0 --split val --out "$DATA/val" --quiet
-  exec python -m seethrough_pgm.keypoints.train_v2 --data "$DATA/train" --val "$DATA/val" \
+  $SEETHROUGH synth --generator synth-2 --n 64 --seed 0 --split train --out "$DATA/train" --quiet
+  $SEETHROUGH synth --generator synth-2 --n 16 --seed 0 --split val --out "$DATA/val" --quiet
+  exec python3 -m seethrough_pgm.keypoints.train_v2 --data "$DATA/train" --val "$DATA/val" \
     --out "$RUN/kp_v2.pt" --minutes "${MINUTES:-4}" --threads "$THREADS" --batch-size 4 \
-    --classes chair,table --seed 0 --lr 1e-3 --checkpoint-minutes 1
+    --classes chair,table --seed 0 --lr 1e-3 --checkpoint-minutes 1 --cache "$CACHE"
 fi
 
 SHARDS2=${SHARDS2:-12}
@@ -52,7 +54,7 @@ NVAL=${NVAL:-400}
     echo "--generator synth-2 --n 300 --seed 0 --split test --out $DATA/test2"
     echo "--generator synth-1 --n 300 --seed 0 --split test --out $DATA/test1"
   fi
-} | xargs -P "$JOBS" -L 1 seethrough synth --quiet
+} | xargs -P "$JOBS" -L 1 $SEETHROUGH synth --quiet
 
 TRAIN_DIRS=()
 for s in $(seq 0 $((SHARDS2 - 1))); do TRAIN_DIRS+=("$DATA/train2_$s"); done
@@ -60,13 +62,14 @@ TRAIN_DIRS+=("$DATA/train1_0" "$DATA/train1_1")
 
 # training: 320x240 input, stride-8 maps (40x30, today's grid), chair + table channels and a
 # centre channel per class.
-python -m seethrough_pgm.keypoints.train_v2 --data "${TRAIN_DIRS[@]}" --val "$DATA/val2" \
+python3 -m seethrough_pgm.keypoints.train_v2 --data "${TRAIN_DIRS[@]}" --val "$DATA/val2" \
   --out "$RUN/kp_v2.pt" --minutes "${MINUTES:-60}" --threads "$THREADS" \
-  --batch-size "${BATCH:-16}" --classes chair,table --seed 0 --lr 1e-3 --checkpoint-minutes 3
+  --batch-size "${BATCH:-16}" --classes chair,table --seed 0 --lr 1e-3 --checkpoint-minutes 3 \
+  --cache "$CACHE"
 
 if [[ "${REPORT:-0}" == "1" ]]; then
   for t in test1 test2; do
-    python -m seethrough_pgm.keypoints.report --weights "$RUN/kp_v2.pt" --test "$DATA/$t" \
-      --json "$RUN/report_$t.json" --cache "$RUN/cache"
+    python3 -m seethrough_pgm.keypoints.report --weights "$RUN/kp_v2.pt" --test "$DATA/$t" \
+      --json "$RUN/report_$t.json" --cache "$CACHE"
   done
 fi
