@@ -196,6 +196,17 @@ def test_detector_loads_v2_weights_from_metadata(tmp_path):
     # and a non-square image is letterboxed, its transform carried
     hm2 = det.heatmaps(np.zeros((300, 300, 3), np.uint8))
     assert hm2.maps.shape == (8, 30, 40) and hm2.image_size == (300, 300)
+    # the centre channel, on the same grid and transform
+    from seethrough_pgm.keypoints.model_v2 import centre_heatmaps
+
+    cm = centre_heatmaps(det, [img, img])
+    assert len(cm) == 2 and cm[0].maps.shape == (1, 30, 40) and cm[0].classes == ("chair",)
+    assert cm[0].scale == hm.scale and cm[0].offset == hm.offset
+    with torch.no_grad():
+        ref_c = torch.sigmoid(det.model.forward_heads(x)[1])[0].numpy()
+    assert np.allclose(cm[0].maps, ref_c, atol=1e-5)
+    with pytest.raises(ValueError, match="no centre channel"):
+        centre_heatmaps(old, img)
 
 
 # ------------------------------------------------------------------ training v2

@@ -30,7 +30,7 @@ from torch.nn import functional as F
 from .backbone import FEATURE_CHANNELS, FEATURE_STRIDES, MEAN_255, STD_255, efficientnet_lite0
 from .model import CHAIR_KEYPOINTS, KeypointNet
 
-__all__ = ["ARCH", "EfficientKeypointConfig", "EfficientKeypointNet"]
+__all__ = ["ARCH", "EfficientKeypointConfig", "EfficientKeypointNet", "centre_heatmaps"]
 
 ARCH = "efficientnet_lite0_fpn"
 
@@ -179,3 +179,40 @@ class EfficientKeypointNet(nn.Module):
     def decoder_parameters(self):
         enc = {id(p) for p in self.encoder.parameters()}
         return [p for p in self.parameters() if id(p) not in enc]
+
+
+@torch.no_grad()
+def centre_heatmaps(detector, images, *, batch_size: int = 16):
+    """Presence/centre maps of a v2 :class:`~seethrough_pgm.keypoints.detector.KeypointDetector`:
+    one :class:`~seethrough_pgm.keypoints.maps.Heatmaps` per image with a ``"centre"`` channel
+    per class (``classes`` names it), on the keypoint maps' grid and transform (the same
+    letterbox). ``images`` as for ``detector.heatmaps``; one image gives one Heatmaps.
+
+    Raises
+    ------
+    ValueError
+        Where the detector's network has no centre head.
+    """
+    import numpy as np
+
+    from .maps import Heatmaps, stride_transform
+
+    net = detector.model
+    if getattr(net, "centre_head", None) is None:
+        raise ValueError("this detector's network has no centre channel (a v2 network trained "
+                         "with centre=True has)")
+    single = not (isinstance(images, (list, tuple))
+                  or (isinstance(images, np.ndarray) and images.ndim == 4))
+    items = [images] if single else list(images)
+    cfg = net.config
+    out = []
+    for s in range(0, len(items), batch_size):
+        batch, geo = detector._prepare(items[s:s + batch_size])
+        x = KeypointNet.normalise(batch).contiguous(memory_format=torch.channels_last)
+        _, cl = net.forward_heads(x)
+        maps = torch.sigmoid(cl).numpy()
+        for b, (size, resized) in enumerate(geo):
+            scale, offset = stride_transform(cfg.stride, size, resized)
+            out.append(Heatmaps(np.ascontiguousarray(maps[b]), ("centre",) * len(cfg.classes),
+                                size, cfg.stride, scale, offset, tuple(c for c, _ in cfg.classes)))
+    return out[0] if single else out
