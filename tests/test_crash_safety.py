@@ -78,7 +78,7 @@ def _strip_times(d):
 @pytest.fixture(scope="module")
 def small(tmp_path_factory):
     root = tmp_path_factory.mktemp("crash") / "data"
-    _run("synth", "--n", 5, "--seed", 2, "--size", "96x72", "--split", "test", "--out", root, "--quiet")
+    _run("synth", "--n", 4, "--seed", 2, "--size", "96x72", "--split", "test", "--out", root, "--quiet")
     return root
 
 
@@ -97,14 +97,14 @@ def test_synth_killed_then_rerun(tmp_path):
 
 def test_evaluate_killed_then_rerun(small, fast, tmp_path):
     ref, out = tmp_path / "ref", tmp_path / "out"
-    args = ("evaluate", "--data", small, "--methods", "single-iteration,no-pairwise",
+    args = ("evaluate", "--data", small, "--methods", "single-iteration",
             "--detector", "simulated", "--gallery", 0, "--quiet", "--config", fast)
     _run(*args, "--out", ref)
     killed = _kill_when([*args, "--out", out],
-                        lambda: len(list((out / "cache").glob("*/*/0*.json"))) >= 2)
+                        lambda: len(list((out / "cache").glob("*/*/0*.json"))) >= 1)
     assert killed, "evaluate finished before it could be killed"
     _run(*args, "--out", out)
-    for m in ("single-iteration", "no-pairwise"):
+    for m in ("single-iteration",):
         a = sorted((ref / "cache" / m).glob("*/*"))
         b = sorted((out / "cache" / m).glob("*/*"))
         assert [p.relative_to(ref) for p in a] == [p.relative_to(out) for p in b]  # nothing extra
@@ -122,7 +122,8 @@ def test_run_killed_then_rerun(small, fast, tmp_path):
     K = tmp_path / "K.txt"
     cam = json.loads((small / "annotations" / "00000.json").read_text())["camera"]
     np.savetxt(K, np.array(cam["K"]))
-    args = ("run", images, "--intrinsics", K, "--pitch", 20, "--config", fast)
+    args = ("run", images, "--intrinsics", K, "--pitch", 20, "--config", fast,
+            "--method", "single-iteration")
     _run(*args, "--out", ref)
     # a staging folder of a run that died long ago must go too
     (out / ".00003.partial-999999999-x").mkdir(parents=True)

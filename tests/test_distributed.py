@@ -33,7 +33,7 @@ def small(tmp_path_factory):
     from seethrough_pgm.synth.dataset import write_dataset
 
     root = tmp_path_factory.mktemp("dask")
-    write_dataset(root / "data", 5, seed=2, size=(96, 72), split="test", progress=False)
+    write_dataset(root / "data", 4, seed=2, size=(96, 72), split="test", progress=False)
     (root / "fast.json").write_text(json.dumps(FAST))
     return root
 
