@@ -60,6 +60,8 @@ class CpModelBuilder:
         self.binary: dict[int, object] = {}
         self.onehot: dict[int, list] = {}
         for v in range(graph.n_variables):
+            if v % 512 == 0:
+                self._check()
             k = int(ns[v])
             if k == 2:
                 self.binary[v] = m.new_bool_var(f"x{v}")
@@ -118,6 +120,8 @@ class CpModelBuilder:
         const = 0
         # unaries
         for v in range(g.n_variables):
+            if v % 512 == 0:
+                self._check()
             k = int(ns[v])
             if k == 1:
                 const += int(qU[v, 0])
@@ -171,7 +175,7 @@ class CpModelBuilder:
         # higher order
         for grp, qt in zip(g.higher, qH, strict=True):
             for f in range(len(grp)):
-                if f % 16 == 0:
+                if f % 4 == 0:
                     self._check()
                 scope = grp.scopes[f]
                 shape = tuple(int(ns[v]) for v in scope)
@@ -193,13 +197,17 @@ class CpModelBuilder:
         g, m = self.graph, self.model
         for scopes, assign in g.forbidden:
             for f in range(len(scopes)):
+                if f % 256 == 0:
+                    self._check()
                 clause = [_neg(self.lit(v, s)) for v, s in zip(scopes[f], assign[f], strict=True)]
                 m.add_bool_or(clause)
         for grp in range(len(g.amo_ptr) - 1):
             sl = slice(int(g.amo_ptr[grp]), int(g.amo_ptr[grp + 1]))
             lits = [self.lit(v, s) for v, s in zip(g.amo_vars[sl], g.amo_states[sl], strict=True)]
             m.add_at_most_one(lits)
-        for (a, b), (sa, sb) in zip(g.excl_vars, g.excl_states, strict=True):
+        for k, ((a, b), (sa, sb)) in enumerate(zip(g.excl_vars, g.excl_states, strict=True)):
+            if k % 256 == 0:
+                self._check()
             m.add_bool_or([_neg(self.lit(a, sa)), _neg(self.lit(b, sb))])
 
     def add_hint(self, labels: np.ndarray) -> None:

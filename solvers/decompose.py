@@ -192,7 +192,8 @@ class Decompose(Solver):
         subs = []
         for c in range(k):
             nodes = order[bounds_[c] : bounds_[c + 1]]
-            sub = subgraph(graph, nodes).compile()
+            # one component: the graph itself, not a copy (its constant then sits in the part)
+            sub = graph if k == 1 else subgraph(graph, nodes).compile()
             try:
                 checker.check_supported(sub)
             except UnsupportedGraph as exc:
@@ -213,7 +214,7 @@ class Decompose(Solver):
         subs = planned[1]
         k = len(subs)
         x = np.zeros(graph.n_variables, dtype=np.int64)
-        bound = float(graph.constant)
+        bound = 0.0 if k == 1 and subs[0][1] is graph else float(graph.constant)
         statuses, stops = [], []
         quant = 0.0
         persistent = np.zeros(graph.n_variables, dtype=bool)

@@ -306,7 +306,7 @@ class Hybrid(Solver):
         k, lab = graph_components(graph)
         order, starts = component_members(k, lab)
         x = np.zeros(graph.n_variables, dtype=np.int64)
-        bound = float(graph.constant)
+        bound = 0.0 if k == 1 else float(graph.constant)
         statuses, methods, stops = [], {}, []
         quant = 0.0
         x[:] = graph.unary_argmin() if init is None else init
@@ -317,11 +317,18 @@ class Hybrid(Solver):
                 bound = None
                 break
             nodes = order[starts[c] : starts[c + 1]]
-            sub = subgraph(graph, nodes).compile()
+            # one component: the graph itself (no copy); its constant then sits in the part
+            whole = k == 1
+            sub = graph if whole else subgraph(graph, nodes).compile()
             try:
-                lx, val = eliminate(sub.n_states, graph_tables(sub), max_width=self.max_width)
+                # the order first, from the scopes alone: a component too wide is refused
+                # before its tables are built (the slow part on large multi-label models)
+                plan = elimination_order(sub.n_variables, _scope_pairs(sub), self.max_width)[0]
+                lx, val = eliminate(sub.n_states, graph_tables(sub), order=plan, max_width=self.max_width)
                 st = Status.OPTIMAL if np.isfinite(val) else Status.INFEASIBLE
                 b, meth = (val if np.isfinite(val) else np.inf), "elimination"
+                if whole and np.isfinite(b):
+                    b += float(graph.constant)  # graph_tables leaves the constant out
             except TooWide:
                 params = {"time_limit": _left(run), "num_workers": 1, "linearization_level": 2, "seed": self.seed}
                 r = get("cpsat")(**params).solve(sub, init=None if init is None else np.asarray(init)[nodes])
@@ -341,6 +348,18 @@ class Hybrid(Solver):
             status = Status.FEASIBLE  # the wrapper makes it UNKNOWN if the energy is infinite
         info = {"components": int(k), "methods": methods, "quantization_error": quant}
         return Outcome(x, status=status, bound=bound, info=info, stop_reason=combine_stop(stops))
+
+
+def _scope_pairs(c: CompiledGraph) -> np.ndarray:
+    """Every pair of variables sharing a factor or a hard constraint (cliques of the scopes)."""
+    parts = [np.asarray(c.edges, dtype=np.int64).reshape(-1, 2)]
+    hv, _ = c.hard_pairs
+    parts.append(hv[hv[:, 0] != hv[:, 1]])
+    scopes = [g.scopes for g in c.higher if len(g)] + [sc for sc, _ in c.forbidden if sc.shape[1] > 2]
+    for sc in scopes:
+        a, b = np.triu_indices(sc.shape[1], 1)
+        parts.append(np.concatenate([sc[:, [p, q]] for p, q in zip(a, b, strict=True)]))
+    return np.concatenate(parts).astype(np.int64)
 
 
 def _left(run: Run) -> float | None:

@@ -11,6 +11,10 @@ import warnings
 import numpy as np
 import pytest
 
+# warm: OR-Tools' first import (~0.8 s here) falls inside the first CP-SAT call's limit,
+# which the small limits below cannot absorb
+from ortools.sat.python import cp_model  # noqa: F401
+
 import solvers
 from factors import FactorGraph
 from solvers import Outcome, Solver, Status, StopReason, optimality_tolerance
@@ -271,3 +275,42 @@ def test_conformance_generator_seeded_and_in_scope():
     assert 3 <= infeasible <= 20  # about 1 in 7
     c = conformance_graph(3, binary_only=True, max_arity=2).compile()
     assert c.is_binary and c.is_pairwise
+
+
+def test_children_die_with_their_parent(tmp_path):
+    # a study (or a solver) killed with kill -9 leaves no run process behind
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    pidfile = tmp_path / "child.pid"
+    code = (
+        "import os, time\n"
+        "from solvers.child import call_in_child\n"
+        "def work(path):\n"
+        "    open(path, 'w').write(str(os.getpid()))\n"
+        "    time.sleep(60)\n"
+        f"call_in_child(work, ({str(pidfile)!r},), timeout=60)\n"
+    )
+    parent = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        for _ in range(200):
+            if pidfile.exists() and pidfile.read_text():
+                break
+            time.sleep(0.05)
+        child = int(pidfile.read_text())
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait()
+        for _ in range(100):
+            try:
+                os.kill(child, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.05)
+        else:
+            os.kill(child, signal.SIGKILL)
+            pytest.fail("the child outlived its parent")
+    finally:
+        if parent.poll() is None:
+            parent.kill()
