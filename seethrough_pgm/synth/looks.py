@@ -15,10 +15,12 @@ scene and camera, then:
   gravel, grass, and crops of the colour photos) or fractal value noise; framed pictures from
   those photos on the walls; every object gets a per-object colour shift, and a texture of its
   own (grain, weave or a photo crop), chairs included;
-- **light**: colour temperature (2700-6500 K), intensity, a point light's falloff over the room
+- **light**: colour temperature (2700-6500 K, 10-45 % of its cast left after the camera's white
+  balance), intensity, a point light's falloff over the room
   and soft shadows of the objects' boxes cast by it onto floor and walls (a ray-box test per
   pixel, blurred);
-- **camera effects**: colour jitter (saturation, white balance, contrast, gamma), vignetting,
+- **camera effects**: auto exposure (the mean brought to 0.38-0.6), colour jitter (saturation
+  0.2-1.0, white balance, contrast, gamma), vignetting,
   defocus or motion blur, resolution loss, chromatic aberration, shot and read noise, JPEG at
   quality 30-95.
 
@@ -255,7 +257,7 @@ def restyle(res, rng: np.random.Generator) -> np.ndarray:
             detail = _lookup(tex, (a - a.min()) * k + rng.uniform(0, 512), b * k + rng.uniform(0, 512))
         else:
             detail = _fractal(a, b, float(rng.uniform(0.5, 6.0)), seed + code)
-        tint = np.clip(1 + rng.normal(0, 0.12, 3), 0.6, 1.4).astype(np.float32)
+        tint = np.clip(1 + rng.normal(0, 0.06, 3), 0.8, 1.2).astype(np.float32)
         img[m] = img[m] * tint * (1 + strength * detail[:, None])
 
     # -- framed pictures (photos) on the walls
@@ -269,7 +271,7 @@ def restyle(res, rng: np.random.Generator) -> np.ndarray:
         m = inst == i
         o = scene.objects[int(i) - 1]
         P = X[m]
-        shift = np.clip(1 + rng.normal(0, 0.18, 3), 0.5, 1.6).astype(np.float32)
+        shift = np.clip(1 + rng.normal(0, 0.1, 3), 0.7, 1.3).astype(np.float32)
         if rng.random() < 0.25:  # desaturate or re-hue strongly
             g = img[m].mean(1, keepdims=True)
             img[m] = g + (img[m] - g) * float(rng.uniform(0.0, 0.6))
@@ -302,7 +304,8 @@ def restyle(res, rng: np.random.Generator) -> np.ndarray:
 
     # -- light: colour temperature, intensity, a point light's falloff and its soft shadows
     kelvin = float(rng.uniform(2700, 6500))
-    img = img * _kelvin_rgb(kelvin) * float(rng.uniform(0.7, 1.25))
+    # the camera's white balance takes most of the cast away: a residual of 10-45 % is left
+    img = img * _kelvin_rgb(kelvin) ** float(rng.uniform(0.1, 0.45)) * float(rng.uniform(0.7, 1.25))
     if room is not None and rng.random() < 0.8:
         L = np.array([rng.uniform(room.x_min, room.x_max), room.height - 0.05,
                       rng.uniform(room.z_min, room.z_max)])
@@ -369,10 +372,14 @@ def _camera_effects(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Colour jitter, vignette, blur, resolution loss, aberration, noise, JPEG."""
     H, W = img.shape[:2]
     g = img.mean(-1, keepdims=True)
-    img = g + (img - g) * float(rng.uniform(0.5, 1.4))  # saturation
+    # saturation: real rooms under mixed light are duller than the renderer's palettes
+    img = g + (img - g) * float(rng.uniform(0.2, 1.0))
     img = img * np.clip(1 + rng.normal(0, 0.06, 3), 0.85, 1.15).astype(np.float32)  # white balance
+    # auto exposure, as a camera meters: the mean brought to a mid-grey target (highlights clip)
+    lum = float(img.mean())
+    img = img * float(np.clip(rng.uniform(0.38, 0.6) / max(lum, 1e-3), 0.5, 3.0))
     mu = float(img.mean())
-    img = mu + (img - mu) * float(rng.uniform(0.7, 1.3))  # contrast
+    img = mu + (img - mu) * float(rng.uniform(0.8, 1.4))  # contrast
     if rng.random() < 0.6:
         jj, ii = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
         r2 = ((jj - W / 2) ** 2 + (ii - H / 2) ** 2) / np.float32((W / 2) ** 2 + (H / 2) ** 2)
