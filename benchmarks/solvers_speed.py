@@ -66,7 +66,7 @@ def child(solver: str, n: int, seed: int, time_limit: float, hard: bool) -> dict
             "bound": None,
         }
     cls = solvers.get(solver)
-    params = {"time_limit": time_limit} if "time_limit" in cls._param_names() else {}
+    params = {"time_limit": time_limit} if "time_limit" in cls.param_names() else {}
     # warm-up on a 3-variable instance so back-end imports are not timed
     cls(**params).solve(chairs(3, 0))
     import ortools.sat.python.cp_model  # noqa: F401  (feasibility repair uses it)

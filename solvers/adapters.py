@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import signal
+import time
 
 import numpy as np
 
@@ -30,14 +32,14 @@ def _has(mod: str) -> bool:
     return importlib.util.find_spec(mod) is not None
 
 
-def _in_child(fn, args, run: Run, graph: CompiledGraph, init) -> Outcome:
+def _in_child(fn, args, run: Run, graph: CompiledGraph, init, interrupt=None) -> Outcome:
     """``fn(*args) -> Outcome`` in a child stopped at the run's limit (0.1 s kept to return);
-    without a limit, here."""
+    without a limit, here. ``interrupt``: (signal, seconds) sent before the kill."""
     left = run.time_left()
     if left is None:
         return fn(*args)
     try:
-        return call_in_child(fn, args, timeout=None if left is None else max(0.0, left - 0.1))
+        return call_in_child(fn, args, timeout=max(0.0, left - 0.1), interrupt=interrupt)
     except (ChildTimeout, ChildFailed) as exc:
         x = init if init is not None else graph.unary_argmin()
         stop = StopReason.TIME_LIMIT if isinstance(exc, ChildTimeout) else StopReason.COMPLETED
@@ -135,15 +137,16 @@ class Toulbar2(Solver):
     ----------
     time_limit : float or None
         Wall-clock seconds; toulbar2 runs in a child process killed at the limit.
-    resolution : int
-        Decimal digits of the costs (toulbar2's ``resolution``).
+    resolution : float
+        Energy per cost unit, a power of ten (toulbar2 keeps ``-log10(resolution)`` decimal
+        digits of each cost).
     seed : int
     """
 
     name = "toulbar2"
     exact = True
 
-    def __init__(self, *, time_limit: float | None = None, resolution: int = 6, seed: int = 1):
+    def __init__(self, *, time_limit: float | None = None, resolution: float = 1e-6, seed: int = 1):
         self.time_limit = time_limit
         self.resolution = resolution
         self.seed = seed
@@ -154,15 +157,26 @@ class Toulbar2(Solver):
 
     def validate_params(self) -> None:
         super().validate_params()
-        if not 0 <= int(self.resolution) <= 9:
-            raise ValueError(f"solver 'toulbar2': parameter resolution must be 0..9, got {self.resolution!r}")
+        if not 1e-9 <= float(self.resolution) <= 1.0:
+            raise ValueError(
+                f"solver 'toulbar2': parameter resolution must be in [1e-9, 1], got {self.resolution!r}"
+            )
+
+    def _digits(self) -> int:
+        return int(round(-math.log10(float(self.resolution))))
 
     def _solve(self, graph: CompiledGraph, init, run: Run) -> Outcome:
         left = run.time_left()
-        # toulbar2's timer: whole CPU seconds; the child is killed at the wall-clock limit
-        cpu = 0 if left is None else max(1, math.ceil(left))
-        return _in_child(_toulbar2_solve, (graph, int(self.resolution), int(self.seed), cpu), run,
-                         graph, init)
+        if left is None:
+            return _toulbar2_solve(graph, self._digits(), int(self.seed), 0, None)
+        # toulbar2's own timer counts whole CPU seconds (late under load); it also installs
+        # the SIGVTALRM handler that stops the search gracefully, which is what the parent
+        # sends 0.3 s before the wall-clock kill, so the incumbent comes back
+        cpu = max(1, math.ceil(left))
+        poke = max(0.0, left - 0.35)
+        stop_at = time.time() + poke
+        return _in_child(_toulbar2_solve, (graph, self._digits(), int(self.seed), cpu, stop_at),
+                         run, graph, init, interrupt=(signal.SIGVTALRM, poke))
 
 
 def _toulbar2_model(graph: CompiledGraph):
@@ -219,8 +233,11 @@ def _toulbar2_model(graph: CompiledGraph):
     return out
 
 
-def _toulbar2_solve(graph: CompiledGraph, resolution: int, seed: int, cpu: int) -> Outcome:
-    """Runs in the child: build in bulk, solve, read toulbar2's status and dual bound."""
+def _toulbar2_solve(graph: CompiledGraph, resolution: int, seed: int, cpu: int, stop_at=None) -> Outcome:
+    """Runs in the child: build in bulk, solve, read toulbar2's status and dual bound.
+
+    ``cpu``: toulbar2's CPU-second timer (0: none); ``stop_at``: the ``time.time()`` at which
+    the parent interrupts the search (a run still going then is not a completed one)."""
     import pytoulbar2
 
     n = graph.n_variables
@@ -254,16 +271,15 @@ def _toulbar2_solve(graph: CompiledGraph, resolution: int, seed: int, cpu: int) 
                        stop_reason=StopReason.COMPLETED)
     if graph.constant:
         cfn.AddFunction([], float(graph.constant))
-    import time
-
     c0 = time.process_time()
     sol = cfn.Solve(timeLimit=int(cpu))
     used = time.process_time() - c0
-    # Solve() hides toulbar2's own "search completed" flag; its timer is the only thing that
-    # stops it early, so a search that used less CPU than the timer allows ran to the end
-    # (optimum proven, or no solution exists). GetDDualBound() is a valid lower bound but not
-    # updated once the search completes, so it is used only for unfinished runs.
-    completed = cpu == 0 or used < 0.95 * cpu
+    # Solve() hides toulbar2's own "search completed" flag; only its CPU timer and the
+    # parent's interrupt stop it early, so a search that ended before both ran to its end
+    # (optimum proven, or no solution exists); near either, it counts as interrupted (the
+    # safe side). GetDDualBound() is a valid lower bound but not updated once the search
+    # completes, so it is used only for unfinished runs.
+    completed = (cpu == 0 or used < 0.95 * cpu) and (stop_at is None or time.time() < stop_at - 0.02)
     dual = float(cfn.GetDDualBound())
     # costs are rounded to 10**-resolution per entry: the optimum of the rounded problem is
     # within half a unit per table of the true one

@@ -508,9 +508,11 @@ class Solver:
             if witness is not None:
                 # the feasibility check found a feasible labeling: never return worse
                 labels, energy = witness.copy(), float(g.energy(witness))
-                notes.append(f"{status.value} with infinite energy: the feasibility check's "
-                             "labeling returned")
-                status = Status.FEASIBLE if status == Status.OPTIMAL else status
+                info["labels_from"] = "feasibility_check"
+                if status in (Status.OPTIMAL, Status.FEASIBLE):  # a dishonest claim
+                    notes.append(f"{status.value} with infinite energy: the feasibility "
+                                 "check's labeling returned")
+                status = Status.FEASIBLE
             elif status in (Status.OPTIMAL, Status.FEASIBLE):
                 notes.append(f"{status.value} claimed with infinite energy: UNKNOWN")
                 status = Status.UNKNOWN

@@ -42,7 +42,7 @@ def die_with_parent() -> None:
         pass
 
 
-def call_in_child(fn, args: tuple = (), *, timeout: float | None):
+def call_in_child(fn, args: tuple = (), *, timeout: float | None, interrupt=None):
     """``fn(*args)`` computed in a forked child; its exception is re-raised here.
 
     Parameters
@@ -51,6 +51,10 @@ def call_in_child(fn, args: tuple = (), *, timeout: float | None):
         Runs in the child (after ``fork``: it sees this process's memory).
     timeout : float or None
         Seconds to wait for the answer (None: no limit).
+    interrupt : (signal, seconds), optional
+        Send this signal to the child after so many seconds (before the kill at ``timeout``):
+        a back-end that stops gracefully on it (toulbar2 on ``SIGVTALRM``) then answers with
+        its best so far.
 
     Raises
     ------
@@ -86,17 +90,27 @@ def call_in_child(fn, args: tuple = (), *, timeout: float | None):
         finally:
             os._exit(code)
     os.close(w)
-    deadline = None if timeout is None else time.perf_counter() + max(0.0, timeout)
+    start = time.perf_counter()
+    deadline = None if timeout is None else start + max(0.0, timeout)
+    poke = None if interrupt is None else start + max(0.0, float(interrupt[1]))
     buf = bytearray()
     done = False
     try:
         while True:
-            wait = None if deadline is None else deadline - time.perf_counter()
-            if wait is not None and wait <= 0:
+            now = time.perf_counter()
+            if poke is not None and now >= poke:
+                try:
+                    os.kill(pid, interrupt[0])
+                except ProcessLookupError:
+                    pass
+                poke = None
+            ends = [t for t in (deadline, poke) if t is not None]
+            wait = None if not ends else min(ends) - now
+            if deadline is not None and deadline - now <= 0:
                 break
-            ready, _, _ = select.select([r], [], [], wait)
+            ready, _, _ = select.select([r], [], [], None if wait is None else max(0.0, wait))
             if not ready:
-                break
+                continue
             chunk = os.read(r, 1 << 20)
             if not chunk:
                 done = True

@@ -217,7 +217,10 @@ def test_toulbar2_honest_status_bound_and_bulk_build():
     groups = _toulbar2_model(g.compile())
     assert len(groups) <= 6
     r = solvers.solve(g, "toulbar2", time_limit=3)
-    assert r.wall_time <= 3.5 and r.status in (Status.OPTIMAL, Status.FEASIBLE, Status.INFEASIBLE)
+    # feasible (the shared check finds a labeling); toulbar2 is interrupted before the kill
+    # and must not read its unfinished search as a proof of infeasibility
+    assert r.wall_time <= 3.5 and r.status in (Status.OPTIMAL, Status.FEASIBLE)
+    assert r.stop_reason == StopReason.TIME_LIMIT and "contract" not in r.info
 
 
 @pytest.mark.skipif("thinqpbo" not in solvers.available(), reason="thinqpbo not installed")
