@@ -52,6 +52,10 @@ __all__ = [
 
 RESULTS = "results.jsonl"
 
+#: A run's process is killed at ``2 * time_limit + KILL_GRACE_S`` seconds (start-up, imports,
+#: the instance build and a solver overrunning its limit all fit before that).
+KILL_GRACE_S = 30.0
+
 
 @dataclass(frozen=True)
 class Task:
@@ -199,7 +203,7 @@ class _Proc:
 
     @property
     def limit(self) -> float:
-        return 2.0 * self.task.time_limit + 30.0
+        return 2.0 * self.task.time_limit + KILL_GRACE_S
 
     def overdue(self) -> bool:
         return time.monotonic() - self.t0 > self.limit

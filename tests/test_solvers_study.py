@@ -96,3 +96,15 @@ def test_cli_sizes_both_forms_and_bad_params(tmp_path, capsys):
         assert main(base + bad) == 2, bad
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and "Traceback" not in err, (bad, err)
+
+
+def test_overrunning_run_is_killed_and_recorded(tmp_path, monkeypatch):
+    import solvers.study as study
+
+    # kill after 2 * 0.05 s: the run's own Python start-up already overruns that
+    monkeypatch.setattr(study, "KILL_GRACE_S", 0.0)
+    res = run_study("random", [6], ["bruteforce"], out=tmp_path, time_limit=0.05, progress=False,
+                    plots=False)
+    (rec,) = load_results(res["results"])
+    assert rec["status"] is None and rec["error_kind"] == "killed" and "exitcode" in rec
+    assert res["rows"][0]["status"] == "error:killed"
