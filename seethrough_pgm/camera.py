@@ -65,7 +65,7 @@ def _check_size(width: Any, height: Any) -> tuple[int, int]:
                 + ("; the eye height is height_m" if name == "height" else "")
             )
         if int(v) > MAX_IMAGE_SIDE:
-            raise ValueError(f"camera {name} {int(v)} exceeds the largest image side, {MAX_IMAGE_SIDE} px")
+            raise ValueError(f"camera {name} {v!r} exceeds the largest image side, {MAX_IMAGE_SIDE} px")
     if int(width) * int(height) > MAX_IMAGE_PIXELS:
         raise ValueError(f"camera size {int(width)}x{int(height)} exceeds the largest image, "
                          f"{MAX_IMAGE_PIXELS / 1e6:.0f} Mpx")

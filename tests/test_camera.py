@@ -125,3 +125,41 @@ def test_roll_sense():
     cam = Camera.look(pitch_deg=0.0, roll_deg=10.0)
     right, left = cam.project(np.array([[-1.0, 1.8, 5.0], [1.0, 1.8, 5.0]]))
     assert right[0] > left[0] and right[1] < cam.K[1, 2] < left[1]
+
+
+# ---------------------------------------------------------------- validation (caps, singular K)
+def test_size_caps():
+    from seethrough_pgm.images import MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE
+
+    K = np.array([[200.0, 0, 80], [0, 200, 60], [0, 0, 1]])
+    with pytest.raises(ValueError, match="largest image side"):
+        Camera(width=MAX_IMAGE_SIDE + 1, height=10, K=K, R=np.eye(3), t=np.zeros(3))
+    side = int(MAX_IMAGE_PIXELS ** 0.5) + 1
+    with pytest.raises(ValueError, match="largest image"):
+        Camera(width=side, height=side, K=K, R=np.eye(3), t=np.zeros(3))
+    with pytest.raises(ValueError, match="1e[+]308 exceeds"):
+        Camera(width=1e308, height=10, K=K, R=np.eye(3), t=np.zeros(3))
+    for bad in (float("nan"), "wide", 0, True, 2.5):
+        with pytest.raises(ValueError, match="positive integer"):
+            Camera(width=bad, height=10, K=K, R=np.eye(3), t=np.zeros(3))
+    Camera.look(width=8660, height=5780)  # 50 Mpx
+
+
+def test_singular_intrinsics_refused():
+    K = np.array([[1e-300, 0, 80], [0, 1e-300, 60], [0, 0, 1]])
+    with pytest.raises(ValueError, match="singular"):
+        Camera(width=160, height=120, K=K, R=np.eye(3), t=np.zeros(3))
+    d = Camera.look().to_dict()
+    d["K"][1][1] = 1e-300
+    with pytest.raises(SchemaError, match=r"camera\.K: .*singular"):
+        Camera.from_dict(d)
+
+
+@pytest.mark.parametrize("name", ["pitch_deg", "roll_deg", "yaw_deg", "height_m", "x", "z"])
+def test_non_finite_angles_and_positions_refused(name):
+    with pytest.raises(ValueError, match=f"{name} must be finite"):
+        Camera.look(**{name: float("nan")})
+    K = Camera.look().K
+    if name != "height_m":
+        with pytest.raises(ValueError, match=f"{name} must be finite"):
+            Camera.from_intrinsics(K, 320, 240, **{name: float("inf")})

@@ -137,3 +137,63 @@ def test_bad_json_file_names_line(tmp_path):
         load_json(p)
     with pytest.raises(SchemaError, match="cannot read"):
         load_scene(tmp_path / "missing.json")
+
+
+# ---------------------------------------------------------------- caps and wrong kinds
+def _scene_doc(n):
+    return {"schema": "seethrough.scene", "version": 1, "objects": [
+        {"class": "chair", "model_id": "chair/four_leg_solid/1", "pose": {"x": 0.0, "z": 3.0 + i, "theta": 0.0},
+         "dims": [0.5, 0.9, 0.5]} for i in range(n)]}
+
+
+def test_scene_object_cap():
+    Scene.from_dict(_scene_doc(schema.MAX_SCENE_OBJECTS))
+    with pytest.raises(SchemaError, match=f"at most {schema.MAX_SCENE_OBJECTS}"):
+        Scene.from_dict(_scene_doc(schema.MAX_SCENE_OBJECTS + 1))
+
+
+@pytest.mark.parametrize("field, value, needle", [
+    ("x", 1e308, "must lie in"), ("z", -1e6, "must lie in"), ("s", 1e6, "must lie in"),
+    ("s", 10**400, "finite number"), ("theta", float("inf"), "finite number"),
+])
+def test_pose_ranges(field, value, needle):
+    d = _scene_doc(1)
+    d["objects"][0]["pose"][field] = value
+    with pytest.raises(SchemaError, match=needle):
+        Scene.from_dict(d)
+
+
+def test_dims_range():
+    d = _scene_doc(1)
+    d["objects"][0]["dims"] = [0.5, 1e308, 0.5]
+    with pytest.raises(SchemaError, match=r"dims: entries must lie in"):
+        Scene.from_dict(d)
+    d["objects"][0]["dims"] = [0.5, 10**400, 0.5]
+    with pytest.raises(SchemaError, match="dims"):
+        Scene.from_dict(d)
+
+
+def test_load_json_refuses_files_of_the_wrong_kind(tmp_path):
+    from PIL import Image
+
+    Image.new("RGB", (8, 8)).save(tmp_path / "scene.json", format="PNG")
+    with pytest.raises(SchemaError, match="is a PNG image, not a JSON document"):
+        schema.load_scene(tmp_path / "scene.json")
+    (tmp_path / "bin.json").write_bytes(bytes(range(128, 256)))
+    with pytest.raises(SchemaError, match="not a JSON text file"):
+        schema.load_json(tmp_path / "bin.json")
+    (tmp_path / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(SchemaError, match="nested too deeply"):
+        schema.load_json(tmp_path / "deep.json")
+    (tmp_path / "digits.json").write_text("9" * 5000)
+    with pytest.raises(SchemaError, match="invalid JSON"):
+        schema.load_json(tmp_path / "digits.json")
+    with pytest.raises(SchemaError, match="is a folder"):
+        schema.load_json(tmp_path)
+
+
+def test_load_json_size_cap(tmp_path, monkeypatch):
+    monkeypatch.setattr(schema, "MAX_JSON_BYTES", 100)
+    (tmp_path / "big.json").write_text(json.dumps(_scene_doc(5)))
+    with pytest.raises(SchemaError, match="JSON documents may be at most"):
+        schema.load_json(tmp_path / "big.json")

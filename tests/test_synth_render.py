@@ -155,3 +155,48 @@ def test_size_argument_resizes_camera():
     cam = Camera.look(pitch_deg=20)
     res = render_scene(scene, cam, size=(80, 60), randomize=False)
     assert res.image.shape == (60, 80, 3) and res.camera.width == 80
+
+
+# ---------------------------------------------------------------- caps
+def _chairs(n, scale=1.0, z=4.0):
+    from seethrough_pgm.synth.render import sample_image
+
+    o = next(o for o in sample_image(0).annotation.scene.objects if o.cls == "chair")
+    return Scene(tuple(SceneObject(o.cls, Pose(0.3 * (i % 7) - 1.0, z + 0.3 * (i // 7), 0.1 * i, scale),
+                                   o.dims, o.model_id, o.style) for i in range(n)))
+
+
+def test_render_caps_refuse_before_rasterising(monkeypatch):
+    from seethrough_pgm.schema import MAX_SCENE_OBJECTS
+
+    cam = Camera.look(width=160, height=120)
+    with pytest.raises(ValueError, match=f"at most {MAX_SCENE_OBJECTS}"):
+        render.render_scene(_chairs(MAX_SCENE_OBJECTS + 1), cam)
+    with pytest.raises(ValueError, match="Mpx"):
+        render.render_scene(_chairs(1), cam, size=(4000, 3000))
+    monkeypatch.setattr(render, "MAX_FRAGMENTS", 2_000)
+    with pytest.raises(ValueError, match="at most 2,000"):
+        render.render_scene(_chairs(3, scale=5.0, z=1.0), cam)
+
+
+def test_scene_at_the_object_cap_renders_in_reasonable_time():
+    import time
+
+    from seethrough_pgm.schema import MAX_SCENE_OBJECTS
+
+    t = time.perf_counter()
+    res = render.render_scene(_chairs(MAX_SCENE_OBJECTS), Camera.look(width=160, height=120))
+    assert len(res.annotation.objects) == MAX_SCENE_OBJECTS
+    assert time.perf_counter() - t < 30  # measured 2.5 s at 320x240 on one core
+
+
+def test_pixels_alone_match_a_per_object_mask():
+    """The annotation's pixels_alone (distinct covered pixels per object) without an N x HW mask."""
+    scene = _chairs(12, z=2.5)
+    cam = Camera.look(width=96, height=72)
+    res = render.render_scene(scene, cam, randomize=False)
+    alone = []
+    for o in scene.objects:
+        r = render.render_scene(Scene((o,)), cam, randomize=False)
+        alone.append(int((r.instance > 0).sum()))
+    assert [a.extras["pixels_alone"] for a in res.annotation.objects] == alone
