@@ -351,3 +351,12 @@ def test_killed_writers_temporaries_are_removed(tiny, tmp_path):
     st.run(progress=False)
     assert not dead.exists() and live.exists() and other.exists()
     assert st.status()["detector"]["done"] == 3
+
+
+def test_refitted_shipped_data_gets_a_new_cache(tiny, tmp_path, monkeypatch):
+    import seethrough_pgm.evaluation.study as study
+
+    a = Study(tiny, tmp_path, ["single-iteration"], detector="simulated").method_dir("single-iteration")
+    monkeypatch.setattr(study, "shipped_data_digest", lambda: "refitted")
+    b = Study(tiny, tmp_path, ["single-iteration"], detector="simulated").method_dir("single-iteration")
+    assert a != b

@@ -271,9 +271,15 @@ def run_key(args, cfg, image: Path) -> str:
         "weights": _sha_file(weights) if weights and args.method not in ("detector", "exemplar") else None,
         "camera": _sha_file(args.camera) if args.camera else None,
         "intrinsics": _sha_file(args.intrinsics) if args.intrinsics else None,
-        "pitch": args.pitch, "height_m": args.height_m,
+        "pitch": args.pitch, "height_m": args.height_m, "shipped_data": _shipped_data(),
     }
     return hashlib.sha256(json.dumps(rec, sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
+def _shipped_data() -> str:
+    from seethrough_pgm.evaluation.study import shipped_data_digest
+
+    return shipped_data_digest()
 
 
 def already_done(final: Path, key: str) -> bool:

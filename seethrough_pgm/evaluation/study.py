@@ -54,6 +54,7 @@ __all__ = [
     "evaluate_study",
     "held_out_family",
     "load_items",
+    "shipped_data_digest",
 ]
 
 #: The SeeThrough variants and their config changes.
@@ -199,6 +200,22 @@ def held_out_family(data: str | Path) -> str:
     return str(fam)
 
 
+def shipped_data_digest() -> str:
+    """sha256 (16 hex) of the shipped templates and pair priors every method builds on (part of
+    a method's configuration: refitting either must not reuse old results)."""
+    import hashlib
+
+    from seethrough_pgm.paths import DATA_DIR
+
+    h = hashlib.sha256()
+    for sub in ("templates", "priors"):
+        for f in sorted((DATA_DIR / sub).glob("*.json")):
+            if not f.name.endswith(".report.json"):
+                h.update(f"{sub}/{f.name}\0".encode())
+                h.update(hashlib.sha256(f.read_bytes()).digest())
+    return h.hexdigest()[:16]
+
+
 def _write_cache(path: Path, text: str) -> None:
     """Atomic write of a cache file; the temporary is named after this host and process
     (``.<name>.<host>.<pid>.tmp``) so a later run can remove a killed writer's leftovers."""
@@ -338,7 +355,8 @@ class Study:
         if self._data_key is None:
             self._data_key = dataset_key(self.data)
         rec = {"schema": "seethrough.study", "version": 2, "method": method,
-               "dataset": self._data_key, "data": str(self.data.resolve())}
+               "dataset": self._data_key, "data": str(self.data.resolve()),
+               "shipped_data": shipped_data_digest()}
         if method in SEETHROUGH_VARIANTS:
             rec["detector"] = self.detector_name
             rec["config"] = self.config.replace(**SEETHROUGH_VARIANTS[method]).to_dict()
