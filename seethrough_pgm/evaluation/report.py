@@ -178,7 +178,7 @@ def markdown(summary: dict, info: dict) -> str:
         t = info.get("seconds", {}).get(m)
         tmed = info.get("seconds_median", {}).get(m)
         ur = info.get("unproven_rounds", {}).get(m)
-        ur = f"{ur['unproven']} / {ur['rounds']}" if ur else "–"
+        ur = f"{ur['unproven']} / {ur['rounds']}" if ur and ur["rounds"] else "–"  # baselines: no rounds
         L.append(f"| {m} | {_f(s['iou3d']['precision'])} | {_f(s['iou3d']['recall'])} | "
                  f"{_f(s['iou2d']['precision'])} | {_f(s['iou2d']['recall'])} | {_f(s['iou2d']['f1'])} | "
                  f"{_f(s['loc']['precision'])} | {_f(s['loc']['recall'])} | {_f(s['loc']['f1'])} | "
