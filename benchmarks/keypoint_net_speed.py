@@ -2,7 +2,8 @@
 
 Both run through ``KeypointDetector.heatmaps`` (letterbox, network, sigmoid) plus peak
 extraction on 320x240 images, and as bare forward passes: today's shipped network on its
-160x120 input, v2 on the full 320x240 input (both give 40x30 maps). The two are timed in
+160x120 input, v2 on the full 320x240 input (both give 40x30 maps); v2 with its default
+TensorFlow "same" padding and, beside it, with symmetric stride-2 padding. They are timed in
 alternation, one repetition of each in turn, so a machine whose load changes during the run
 slows both alike; reported are the medians over ``--n`` repetitions, their ratio and the
 median of the per-repetition ratios. Target for v2: under 60 ms per 320x240 image on 2 cores.
@@ -43,6 +44,8 @@ def main(argv=None) -> int:
     classes = old.config.classes  # serve the same classes (chair + table, 16 channels)
     torch.manual_seed(0)
     new = KeypointDetector(EfficientKeypointNet(EfficientKeypointConfig(classes=classes)))
+    sym = KeypointDetector(EfficientKeypointNet(EfficientKeypointConfig(classes=classes,
+                                                                        padding="symmetric")))
     rng = np.random.default_rng(0)
     imgs = [rng.integers(0, 255, (240, 320, 3), dtype=np.uint8) for _ in range(args.batch)]
     arg = imgs[0] if args.batch == 1 else imgs
@@ -61,20 +64,19 @@ def main(argv=None) -> int:
 
         return f
 
-    cases = {"detector": (full(old), full(new)), "network": (net_only(old), net_only(new))}
+    cases = {"detector": (full(old), full(new), full(sym)),
+             "network": (net_only(old), net_only(new), net_only(sym))}
     load0 = os.getloadavg()
     res = {}
-    for name, (fo, fn) in cases.items():
-        fo(), fn(), fo(), fn()  # warm-up
-        to, tn = [], []
+    for name, (fo, fn, ft) in cases.items():
+        fo(), fn(), ft(), fo(), fn(), ft()  # warm-up
+        to, tn, tt = [], [], []
         for _ in range(args.n):
-            t = time.perf_counter()
-            fo()
-            to.append(time.perf_counter() - t)
-            t = time.perf_counter()
-            fn()
-            tn.append(time.perf_counter() - t)
-        to_, tn_ = np.array(to) / args.batch, np.array(tn) / args.batch
+            for f, acc in ((fo, to), (fn, tn), (ft, tt)):
+                t = time.perf_counter()
+                f()
+                acc.append(time.perf_counter() - t)
+        to_, tn_, tt_ = (np.array(a) / args.batch for a in (to, tn, tt))
         res[name] = {
             "today_ms": round(float(np.median(to_)) * 1e3, 2),
             "v2_ms": round(float(np.median(tn_)) * 1e3, 2),
@@ -82,6 +84,8 @@ def main(argv=None) -> int:
             "median_ratio": round(float(np.median(tn_ / to_)), 3),
             "v2_ms_min": round(float(tn_.min()) * 1e3, 2),
             "today_ms_min": round(float(to_.min()) * 1e3, 2),
+            "v2_symmetric_padding_ms": round(float(np.median(tt_)) * 1e3, 2),
+            "v2_symmetric_padding_median_ratio": round(float(np.median(tt_ / to_)), 3),
         }
     out = {
         "benchmark": "keypoint_net_speed",
@@ -92,7 +96,10 @@ def main(argv=None) -> int:
         "today": {"arch": "keypointnet", "input_size": list(old.config.input_size),
                   "stride": old.config.stride, "parameters": count_parameters(old.model)},
         "v2": {"arch": new.config.arch, "input_size": list(new.config.input_size),
-               "stride": new.config.stride, "parameters": count_parameters(new.model)},
+               "stride": new.config.stride, "padding": new.config.padding,
+               "parameters": count_parameters(new.model)},
+        "v2_symmetric_padding": {"padding": "symmetric", "note": "the same network with "
+                                 "symmetric stride-2 padding (no padded copies)"},
         "target_ms": 60.0,
         "results": res,
         "loadavg_before": [round(v, 2) for v in load0],

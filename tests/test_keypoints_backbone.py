@@ -56,6 +56,10 @@ def test_architecture_matches_published_size_and_strides():
     assert [tuple(f.shape[-2:]) for f in feats] == [(120, 160), (60, 80), (30, 40), (15, 20), (8, 10)]
     with pytest.raises(RuntimeError, match="features"):
         EfficientNetLite0(num_classes=0)(torch.zeros(1, 3, 64, 64))
+    sym = EfficientNetLite0(padding="symmetric").features(torch.zeros(1, 3, 240, 320))
+    assert [f.shape for f in sym] == [f.shape for f in feats]
+    with pytest.raises(ValueError, match="padding"):
+        EfficientNetLite0(padding="reflect")
 
 
 def test_same_padding_is_tensorflows():
@@ -114,6 +118,12 @@ def test_imagenet_behaviour_on_sample_photos():
     cat = p[0, 281:286].sum()  # tabby, tiger cat, Persian, Siamese, Egyptian cat
     assert cat > 0.8 and int(p[0].argmax()) in range(281, 286)
     assert int(p[1].argmax()) == 967 and p[1, 967] > 0.7  # espresso
+    # symmetric stride-2 padding (the keypoint network's option): the features are kept
+    sym = efficientnet_lite0(pretrained=True, padding="symmetric").eval()
+    with torch.no_grad():
+        ps = sym(EfficientNetLite0.normalise(torch.stack(x))).softmax(1)
+    assert int(ps[0].argmax()) in range(281, 286) and ps[0, 281:286].sum() > 0.6
+    assert int(ps[1].argmax()) == 967
     # a random network has no such opinion
     torch.manual_seed(0)
     rnd = EfficientNetLite0().eval()
@@ -160,7 +170,12 @@ def test_config_dispatch_by_arch():
     cfg = EfficientKeypointConfig(decoder=32)
     d = cfg.to_dict()
     assert d["arch"] == ARCH
-    assert config_from_dict(d) == cfg
+    assert config_from_dict(d) == cfg and cfg.padding == "tf"
+    legacy = {k: v for k, v in d.items() if k != "padding"}  # written before the field
+    assert config_from_dict(legacy).padding == "tf"
+    sym = EfficientKeypointConfig(padding="symmetric")
+    assert config_from_dict(sym.to_dict()) == sym
+    assert isinstance(build_model(sym).encoder._blocks[1]._depthwise_conv._static, bool)
     assert isinstance(build_model(cfg), EfficientKeypointNet)
     old = ModelConfig()
     assert config_from_dict(old.to_dict()) == old  # files without "arch": today's network

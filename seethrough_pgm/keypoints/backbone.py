@@ -83,13 +83,18 @@ PERCEPTION_EXTRA_MESSAGE = (
 
 
 class SameConv2d(nn.Conv2d):
-    """``nn.Conv2d`` with TensorFlow ``"same"`` padding (asymmetric for even totals)."""
+    """``nn.Conv2d`` with TensorFlow ``"same"`` padding (asymmetric for even totals).
+
+    ``tf=False`` pads stride-2 convolutions symmetrically instead (``kernel // 2`` each side):
+    the same output sizes, windows one pixel up and left for even inputs, and no padded copy
+    of the input (measured 1.0-1.5x faster on the loaded CPU); ImageNet behaviour nearly kept.
+    """
 
     def __init__(self, cin: int, cout: int, kernel: int, stride: int = 1, groups: int = 1,
-                 bias: bool = False) -> None:
+                 bias: bool = False, tf: bool = True) -> None:
         super().__init__(cin, cout, kernel, stride, padding=0, groups=groups, bias=bias)
         self._static = None
-        if stride == 1:  # odd kernel, stride 1: symmetric, let the convolution pad
+        if stride == 1 or not tf:  # odd kernel, stride 1: symmetric, let the convolution pad
             self.padding = (kernel // 2, kernel // 2)
             self._static = True
 
@@ -112,14 +117,15 @@ def _bn(c: int) -> nn.BatchNorm2d:
 class MBConv(nn.Module):
     """Inverted residual block without squeeze-and-excitation (EfficientNet-Lite)."""
 
-    def __init__(self, cin: int, cout: int, expand: int, kernel: int, stride: int) -> None:
+    def __init__(self, cin: int, cout: int, expand: int, kernel: int, stride: int,
+                 tf: bool = True) -> None:
         super().__init__()
         mid = cin * expand
         self.expand = expand != 1
         if self.expand:
             self._expand_conv = SameConv2d(cin, mid, 1)
             self._bn0 = _bn(mid)
-        self._depthwise_conv = SameConv2d(mid, mid, kernel, stride, groups=mid)
+        self._depthwise_conv = SameConv2d(mid, mid, kernel, stride, groups=mid, tf=tf)
         self._bn1 = _bn(mid)
         self._project_conv = SameConv2d(mid, cout, 1)
         self._bn2 = _bn(cout)
@@ -145,18 +151,26 @@ class EfficientNetLite0(nn.Module):
     num_classes : int
         Classifier outputs; 0 drops the head convolution and the classifier (a pure feature
         extractor, what the keypoint network uses).
+    padding : {"tf", "symmetric"}
+        TensorFlow "same" padding (the trained network, exactly) or symmetric padding of the
+        stride-2 convolutions (faster on a CPU; see :class:`SameConv2d`).
     """
 
-    def __init__(self, num_classes: int = 1000) -> None:
+    def __init__(self, num_classes: int = 1000, padding: str = "tf") -> None:
         super().__init__()
-        self._conv_stem = SameConv2d(3, 32, 3, 2)
+        if padding not in ("tf", "symmetric"):
+            raise ValueError(f"padding must be 'tf' or 'symmetric', got {padding!r}")
+        tf = padding == "tf"
+        self.padding = padding
+        self._conv_stem = SameConv2d(3, 32, 3, 2, tf=tf)
         self._bn0 = _bn(32)
         blocks = []
         cin = 32
         self._feature_index = []
         for st in STAGES:
             for r in range(st.repeats):
-                blocks.append(MBConv(cin, st.out, st.expand, st.kernel, st.stride if r == 0 else 1))
+                blocks.append(MBConv(cin, st.out, st.expand, st.kernel,
+                                     st.stride if r == 0 else 1, tf=tf))
                 cin = st.out
         self._blocks = nn.ModuleList(blocks)
         # the last block at each resolution: strides 2, 4, 8, 16, 32
@@ -229,14 +243,15 @@ def load_imagenet_state() -> dict[str, torch.Tensor]:
     return dict(sd)
 
 
-def efficientnet_lite0(pretrained: bool = False, num_classes: int = 1000) -> EfficientNetLite0:
+def efficientnet_lite0(pretrained: bool = False, num_classes: int = 1000,
+                       padding: str = "tf") -> EfficientNetLite0:
     """An EfficientNet-Lite0; ``pretrained=True`` loads the ImageNet weights strictly.
 
     With ``num_classes=0`` (a feature extractor) the head and classifier weights of the
     package are the only ones not used; every other key must match in name and shape, and
     every parameter and buffer of the network must be set (checked; ``ValueError`` if not).
     """
-    net = EfficientNetLite0(num_classes)
+    net = EfficientNetLite0(num_classes, padding)
     if pretrained:
         sd = load_imagenet_state()
         if num_classes == 0:

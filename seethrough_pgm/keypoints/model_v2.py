@@ -52,6 +52,11 @@ class EfficientKeypointConfig:
         Channels of the decoder.
     centre : bool
         Add a presence/centre channel per class (``forward_heads``).
+    padding : {"tf", "symmetric"}
+        The encoder's stride-2 padding: TensorFlow's "same" (default; the published network
+        exactly) or symmetric (no padded copy before each stride-2 convolution; the ImageNet
+        features nearly kept; measured 1.0-1.5x faster on the loaded CPU, not settled).
+        Files written before this field existed are "tf".
     arch : str
         Always :data:`ARCH`; what the weights file's loader dispatches on.
     """
@@ -61,6 +66,7 @@ class EfficientKeypointConfig:
     stride: int = 8
     decoder: int = 64
     centre: bool = True
+    padding: str = "tf"
     arch: str = ARCH
 
     def __post_init__(self) -> None:
@@ -71,6 +77,8 @@ class EfficientKeypointConfig:
         object.__setattr__(self, "input_size", tuple(int(v) for v in self.input_size))
         if self.arch != ARCH:
             raise ValueError(f"arch must be {ARCH!r}, got {self.arch!r}")
+        if self.padding not in ("symmetric", "tf"):
+            raise ValueError(f"padding must be 'symmetric' or 'tf', got {self.padding!r}")
         if self.stride not in (4, 8):
             raise ValueError(f"stride must be 4 or 8, got {self.stride}")
         W, H = self.input_size
@@ -100,6 +108,7 @@ class EfficientKeypointConfig:
     def from_dict(cls, d: dict) -> EfficientKeypointConfig:
         d = dict(d)
         d["classes"] = tuple((c, tuple(k)) for c, k in d["classes"])
+        d.setdefault("padding", "tf")  # written before the field existed
         return cls(**d)
 
 
@@ -128,7 +137,8 @@ class EfficientKeypointNet(nn.Module):
     def __init__(self, config: EfficientKeypointConfig | None = None, pretrained: bool = False):
         super().__init__()
         self.config = config = config or EfficientKeypointConfig()
-        self.encoder = efficientnet_lite0(pretrained=pretrained, num_classes=0)
+        self.encoder = efficientnet_lite0(pretrained=pretrained, num_classes=0,
+                                          padding=config.padding)
         d = config.decoder
         # features used: strides 4 (only for a stride-4 output), 8, 16, 32
         self._levels = tuple(i for i, s in enumerate(FEATURE_STRIDES) if s >= config.stride)

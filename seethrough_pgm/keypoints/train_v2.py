@@ -535,6 +535,9 @@ def main(argv=None) -> int:
     ap.add_argument("--input-size", default="320x240")
     ap.add_argument("--stride", type=int, default=8, choices=[4, 8])
     ap.add_argument("--no-centre", action="store_true", help="no presence/centre channel")
+    ap.add_argument("--padding", default="tf", choices=["tf", "symmetric"],
+                    help="encoder stride-2 padding (tf: the published network; symmetric: no "
+                         "padded copies)")
     ap.add_argument("--no-pretrained", action="store_true", help="random encoder on a fresh run")
     ap.add_argument("--init", help="v2 weights to start from (no checkpoint)")
     ap.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
@@ -547,7 +550,7 @@ def main(argv=None) -> int:
         classes = tuple((c, known[c]) for c in args.classes.split(",") if c)
         w, h = (int(v) for v in args.input_size.lower().split("x"))
         mcfg = EfficientKeypointConfig(classes=classes, input_size=(w, h), stride=args.stride,
-                                       centre=not args.no_centre)
+                                       centre=not args.no_centre, padding=args.padding)
     except (KeyError, ValueError) as exc:
         ap.error(f"bad architecture arguments: {exc}")
     if args.init:
