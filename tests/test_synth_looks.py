@@ -35,6 +35,16 @@ def test_synth1_keeps_its_bytes():
     assert hashlib.sha256(img.tobytes()).hexdigest()[:16] == "ed1d4424ef74c150"
 
 
+def test_synth2_keeps_its_bytes():
+    """synth-2 is a generator version: once data are made with it, its output must not move.
+    A change to synth.looks or synth.distractors that fails this needs a new version
+    (synth-3 in looks.GENERATORS), not new digests here. (Textures come from scikit-image's
+    sample images: digests taken with scikit-image 0.26.0, numpy 2.4.6.)"""
+    pool = ModelPool(seed=1)  # the train split's pool
+    got = [_digest(sample_image_v2(image_seed(0, "train", i), pool=pool)) for i in range(2)]
+    assert got == ["c76c9e6723252349", "d73801f9b1495ffd"]
+
+
 def test_synth2_is_deterministic_and_differs_from_synth1():
     s = image_seed(0, "train", 3)
     a, b = sample_image_v2(s), sample_image_v2(s)
