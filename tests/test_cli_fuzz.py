@@ -454,7 +454,7 @@ SETTINGS = dict(deadline=None, derandomize=True, database=None,
 def test_run(worker, base, data):
     d = _case_dir(base)
     c = Case(data, ("image", "image2", "--out", "--camera", "--intrinsics", "--pitch", "--height-m",
-                    "--iterations", "--solver", "--method", "--classes", "--config"))
+                    "--iterations", "--solver", "--method", "--classes", "--config", "--weights"))
     img, size = c.draw(image_file(d, c.good("image")))
     argv = ["run", img]
     if c.draw(st.booleans()) or not c.good("image2"):
@@ -471,8 +471,9 @@ def test_run(worker, base, data):
     argv += c.flag("--solver", ("icm",), ("bogus",), p=0.2)
     argv += c.flag("--method", ("no-pairwise",), ("bogus",), p=0.2)
     argv += c.flag("--classes", (), (",", "unicorn"))
-    if not c.good("--config"):
-        argv += ["--config", c.draw(st.sampled_from([c.draw(scene_file(d, False)), img]))]
+    for flag in ("--config", "--weights"):
+        if not c.good(flag):
+            argv += [flag, c.draw(st.sampled_from([c.draw(scene_file(d, False)), img, str(d), str(d / "none")]))]
     check(worker, argv)
 
 

@@ -419,3 +419,13 @@ def test_render_caps(tmp_path, capsys, monkeypatch):
     assert main(["render", _scene(tmp_path / "near.json", 3, scale=5.0, z=1.0), str(cam), "--out", out]) == 2
     one_error(capsys, "SCENE.json", "at most 5,000")
     assert not os.path.exists(out)
+
+
+def test_config_and_weights_of_the_wrong_kind(tmp_path, capsys, no_model):
+    img = _image(tmp_path / "a.png")
+    for flag in ("--config", "--weights"):
+        for bad in (tmp_path, img, tmp_path / "none.json"):
+            assert main(["run", str(img), flag, str(bad), "--out", str(tmp_path / "o")]) == 2
+            one_error(capsys, flag)
+    assert main(["demo", "--weights", str(tmp_path), "--out", str(tmp_path / "d")]) == 2
+    one_error(capsys, "--weights")

@@ -41,7 +41,7 @@ def keypoint_detector_arg(path: str | None, flag: str):
 
     try:
         return KeypointDetector.load(path)
-    except (FileNotFoundError, ValueError) as exc:
+    except (OSError, ValueError) as exc:  # OSError: a folder or an unreadable file
         raise CLIError(f"{flag}: {exc}") from None
 
 
@@ -53,7 +53,7 @@ def config_arg(path: str | None, flag: str = "--config"):
 
     try:
         return InferenceConfig.load(path)
-    except ValueError as exc:
+    except (OSError, ValueError) as exc:
         raise CLIError(f"{flag}: {exc}") from None
 
 

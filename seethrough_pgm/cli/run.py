@@ -151,7 +151,7 @@ def _config(args):
 
     try:
         cfg = InferenceConfig.load(args.config) if args.config else InferenceConfig.load_default()
-    except ValueError as exc:
+    except (OSError, ValueError) as exc:  # a folder, unreadable, not text, not a config
         raise CLIError(f"--config: {exc}") from None
     changes = {}
     if args.solver is not None:
@@ -302,6 +302,8 @@ def _setup(args):
     _checks.finite(args.height_m, "--height-m", 0, _checks.MAX_HEIGHT_M, lo_open=True)
     images = _images(args.images)
     sizes = [_checks.check_image(p) for p in images]  # headers only
+    if args.weights and not Path(args.weights).is_file():  # its bytes enter run_key below
+        raise CLIError(f"--weights: no such file {args.weights!r}")
     ctx = _models(args, out, sizes, images, load=False)
     return ctx, images, sizes
 
