@@ -396,8 +396,32 @@ def process_image(ctx: dict, p: Path, key: str) -> str:
             shutil.rmtree(tmp, ignore_errors=True)
     dt = time.perf_counter() - t0
     ncand = sum(info.get("candidates", {}).values())
-    return (f"{p.name}: {mockup.summary()} from {ncand} candidates, camera {how}, "
+    line = (f"{p.name}: {mockup.summary()} from {ncand} candidates, camera {how}, "
             f"{dt:.2f} s -> {final}")
+    del img, mockup
+    _release_memory()
+    return line
+
+
+_LIBC: list = []
+
+
+def _release_memory() -> None:
+    """Free one image's garbage now and hand the heap back to the OS. Without this a long folder's
+    peak memory crept up by about 1 MB per 1280x960 image: reference cycles (matplotlib's
+    figures) wait for a full collection, and glibc keeps freed heap."""
+    import gc
+
+    gc.collect()
+    if not _LIBC:
+        import ctypes
+
+        try:
+            _LIBC.append(ctypes.CDLL("libc.so.6").malloc_trim)
+        except (OSError, AttributeError):  # not glibc: nothing to do
+            _LIBC.append(None)
+    if _LIBC[0] is not None:
+        _LIBC[0](0)
 
 
 _WORKER: dict = {}
