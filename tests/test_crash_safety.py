@@ -140,3 +140,28 @@ def test_run_killed_then_rerun(small, fast, tmp_path):
     # and once more: everything is current, nothing is redone
     p = _run(*args, "--out", out)
     assert p.stdout.count("done already") == len(list(ref.iterdir()))
+
+
+def test_bench_solvers_killed_then_rerun(tmp_path):
+    ref, out = tmp_path / "ref", tmp_path / "out"
+    args = ("bench-solvers", "--family", "chairs", "--sizes", "20,40,60", "--solvers", "hybrid",
+            "icm", "--repeats", 2, "--time-limit", 20, "--workers", 1, "--no-plots")
+    _run(*args, "--out", ref)
+
+    def lines():
+        p = out / "results.jsonl"
+        return len(p.read_text().splitlines()) if p.is_file() else 0
+
+    killed = _kill_when([*args, "--out", out], lambda: lines() >= 3)
+    assert killed, "bench-solvers finished before it could be killed"
+    assert 3 <= lines() < 12
+    _run(*args, "--out", out)
+
+    def records(root):
+        recs = [json.loads(line) for line in (root / "results.jsonl").read_text().splitlines()]
+        return recs, {r["key"]: (r["status"], r["stop_reason"], round(r["energy"], 9)) for r in recs}
+
+    ra, a = records(ref)
+    rb, b = records(out)
+    assert len(ra) == len(a) == 12 and len(rb) == len(b) == 12  # nothing duplicated, nothing lost
+    assert a == b
