@@ -747,3 +747,12 @@ def test_tune(worker, base, data):
     argv += c.flag("--minutes", (), ("0",))
     argv += c.flag("--params", (), ("bogus", ",", "tau_m,bogus"))
     check(worker, argv)
+
+
+def test_every_command_is_driven():
+    """A new command needs its strategy here: the commands drawn above are all there are."""
+    from seethrough_pgm.cli import _command_modules
+
+    driven = {"run", "camera", "render", "demo", "solve", "bench-solvers", "synth", "evaluate",
+              "fit-prior", "fit-template", "train-keypoints", "train-detector", "tune"}
+    assert {m.NAME for m in _command_modules()} == driven
