@@ -40,6 +40,7 @@ __all__ = [
     "NEAR",
     "MAX_RENDER_PIXELS",
     "MAX_FRAGMENTS",
+    "MAX_ROW_SPANS",
     "KEYPOINT_RADIUS",
     "DEPTH_TOL",
     "DEPTH_TOL_REL",
@@ -60,9 +61,11 @@ DEPTH_TOL = 0.03
 DEPTH_TOL_REL = 0.01
 #: Largest render (4K UHD): memory is about 250 bytes per pixel (2560x1920: 1.2 GB).
 MAX_RENDER_PIXELS = 3840 * 2160
-#: Most (triangle, pixel) fragments, and triangle row spans, one render may expand into
-#: (about 100 bytes each); objects close to the camera or scaled up cover many pixels.
-MAX_FRAGMENTS = 20_000_000
+#: Most (triangle, pixel) fragments one render may expand into (about 100 bytes each);
+#: objects close to the camera or scaled up cover many pixels.
+MAX_FRAGMENTS = 12_000_000
+#: Most (triangle, pixel row) spans, found before the fragments (about 180 bytes each).
+MAX_ROW_SPANS = 8_000_000
 
 
 # ---------------------------------------------------------------- rasteriser
@@ -125,7 +128,7 @@ def rasterize(uv: np.ndarray, z: np.ndarray, width: int, height: int):
     Az, Bz, Cz = A0 * d0 + A1 * d1, B0 * d0 + B1 * d1, C0 * d0 + C1 * d1 + iz[:, 2]
     # Row spans.
     nrow = bh[idx]
-    _check_fragments(int(nrow.sum()), "triangle row spans", W, H)
+    _check_fragments(int(nrow.sum()), "triangle row spans", W, H, MAX_ROW_SPANS)
     rt = np.repeat(np.arange(len(idx)), nrow)
     rv = (np.repeat(i0[idx], nrow) + np.arange(len(rt)) - np.repeat(np.cumsum(nrow) - nrow, nrow))
     rhs = -(B[rt] * rv[:, None] + C[rt])  # A u >= rhs
@@ -140,7 +143,7 @@ def rasterize(uv: np.ndarray, z: np.ndarray, width: int, height: int):
     ju1 = np.minimum(np.floor(hi + 1e-6), j1[idx][rt])
     cnt = np.where(flat_bad, 0, ju1 - ju0 + 1).clip(0).astype(np.int64)
     total = int(cnt.sum())
-    _check_fragments(total, "fragments", W, H)
+    _check_fragments(total, "fragments", W, H, MAX_FRAGMENTS)
     if total == 0:
         return zbuf.reshape(H, W), tbuf.reshape(H, W), empty, empty
     ft = np.repeat(rt, cnt)
@@ -161,10 +164,10 @@ def rasterize(uv: np.ndarray, z: np.ndarray, width: int, height: int):
     return zbuf.reshape(H, W), tbuf.reshape(H, W), pix, ftri
 
 
-def _check_fragments(n: int, what: str, W: int, H: int) -> None:
-    if n > MAX_FRAGMENTS:
+def _check_fragments(n: int, what: str, W: int, H: int, cap: int) -> None:
+    if n > cap:
         raise ValueError(f"the scene expands into {n:,} {what} at {W}x{H}; at most "
-                         f"{MAX_FRAGMENTS:,} (render smaller, or with fewer or farther objects)")
+                         f"{cap:,} (render smaller, or with fewer or farther objects)")
 
 
 # ---------------------------------------------------------------- appearance
@@ -577,8 +580,8 @@ def render_scene(scene: Scene, camera: Camera, rng: np.random.Generator | int | 
     Raises
     ------
     ValueError
-        Beyond :data:`MAX_RENDER_PIXELS`, :data:`seethrough_pgm.schema.MAX_SCENE_OBJECTS` or
-        :data:`MAX_FRAGMENTS`, before the expensive work.
+        Beyond :data:`MAX_RENDER_PIXELS`, :data:`seethrough_pgm.schema.MAX_SCENE_OBJECTS`,
+        :data:`MAX_ROW_SPANS` or :data:`MAX_FRAGMENTS`, before the expensive work.
     """
     t0 = time.perf_counter()
     rng = np.random.default_rng(0 if rng is None else rng)
