@@ -360,7 +360,7 @@ def scene_file(draw, d: Path, good: bool = True):
 @st.composite
 def out_dir(draw, d: Path, good: bool = True, skip=()):
     kind = draw(st.sampled_from(["fresh", "nested", "existing"] if good else
-                                [k for k in ("file", "under_file", "unwritable") if k not in skip]))
+                                [k for k in ("file", "under_file", "unwritable", "empty") if k not in skip]))
     if kind == "fresh":
         return str(d / "out")
     if kind == "nested":
@@ -368,6 +368,8 @@ def out_dir(draw, d: Path, good: bool = True, skip=()):
     if kind == "existing":
         (d / "exists").mkdir(exist_ok=True)
         return str(d / "exists")
+    if kind == "empty":
+        return ""
     f = d / "afile"
     f.write_text("x")
     if kind == "file":
@@ -380,8 +382,8 @@ def out_dir(draw, d: Path, good: bool = True, skip=()):
 @st.composite
 def out_file(draw, d: Path, suffixes, good: bool = True, skip=()):
     kind = draw(st.sampled_from(["good"] if good else
-                                [k for k in ("bad_ext", "no_ext", "folder", "under_file", "unwritable")
-                                 if k not in skip]))
+                                [k for k in ("bad_ext", "no_ext", "folder", "under_file", "unwritable",
+                                             "empty") if k not in skip]))
     name = "o" + draw(st.sampled_from(suffixes))
     if kind == "good":
         return str(d / name)
@@ -392,6 +394,8 @@ def out_file(draw, d: Path, suffixes, good: bool = True, skip=()):
     if kind == "folder":
         (d / "dir.png").mkdir(exist_ok=True)
         return str(d / "dir.png")
+    if kind == "empty":
+        return ""
     f = d / "afile"
     f.write_text("x")
     if kind == "under_file":

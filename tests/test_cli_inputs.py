@@ -354,7 +354,7 @@ def test_unwritable_outputs_found_before_the_work(tmp_path, capsys, no_model):
     img = _image(tmp_path / "a.png")
     afile = tmp_path / "afile"
     afile.write_text("x")
-    for out, needle in ((afile, "exists and is not a folder"), (afile / "sub", "is a file"),
+    for out, needle in ((afile, "exists and is not a folder"), (afile / "sub", "is a file"), ("", "empty path"),
                         ("/proc/seethrough-test/out", "cannot write")):
         assert main(["run", str(img), "--out", str(out)]) == 2
         one_error(capsys, "--out", needle)

@@ -165,6 +165,8 @@ def _nearest_existing(p: Path, flag: str, shown: str) -> Path:
 
 def out_folder(path: str, flag: str = "--out") -> Path:
     """An output folder that exists and is writable, or can be created (nothing is created)."""
+    if not str(path).strip():  # an unset shell variable, most likely
+        raise CLIError(f"{flag}: empty path")
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise CLIError(f"{flag}: {path!r} exists and is not a folder")
@@ -174,6 +176,8 @@ def out_folder(path: str, flag: str = "--out") -> Path:
 
 def out_file(path: str, flag: str, suffixes: tuple[str, ...] | None = None) -> Path:
     """An output file path whose folder is (or can be made) writable; ``suffixes`` if given."""
+    if not str(path).strip():
+        raise CLIError(f"{flag}: empty path")
     p = Path(path)
     if suffixes is not None and p.suffix.lower() not in suffixes:
         raise CLIError(f"{flag}: {path!r} has extension {p.suffix or '(none)'!r}; "
