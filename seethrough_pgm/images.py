@@ -21,6 +21,7 @@ import numpy as np
 
 __all__ = [
     "ImageError",
+    "MAX_ASPECT",
     "MAX_IMAGE_PIXELS",
     "MAX_IMAGE_SIDE",
     "MIN_IMAGE_SIDE",
@@ -36,6 +37,8 @@ MAX_IMAGE_PIXELS = 150_000_000
 MAX_IMAGE_SIDE = 30_000
 #: Shortest side accepted: camera estimation and the detector need some image to work on.
 MIN_IMAGE_SIDE = 16
+#: Longest side over shortest: a pinhole photo wider than this is degenerate (a strip).
+MAX_ASPECT = 10.0
 #: Photos with a longer side are reduced to it as they are read (the detector's input is
 #: 160 x 120 and the camera estimate works at 800 px, so nothing is lost).
 WORKING_MAX_SIDE = 1600
@@ -72,6 +75,9 @@ def _check_size(p: Path, size: tuple[int, int]) -> tuple[int, int]:
     W, H = (int(v) for v in size)
     if min(W, H) < MIN_IMAGE_SIDE:
         raise ImageError(f"{p}: image is {W}x{H}; each side must be at least {MIN_IMAGE_SIDE} px")
+    if max(W, H) > MAX_ASPECT * min(W, H):
+        raise ImageError(f"{p}: image is {W}x{H}; the longer side may be at most {MAX_ASPECT:g} "
+                         "times the shorter")
     if max(W, H) > MAX_IMAGE_SIDE:
         raise ImageError(f"{p}: image is {W}x{H}; the longest side may be at most "
                          f"{MAX_IMAGE_SIDE} px")

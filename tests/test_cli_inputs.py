@@ -184,7 +184,7 @@ def test_fifty_megapixel_photo_is_read_reduced(tmp_path):
 def test_pixel_caps_from_the_header(tmp_path, capsys, no_model):
     assert images.image_size(header_png(tmp_path / "ok.png", 8700, 5800)) == (8700, 5800)  # 50.5 Mpx
     for w, h, needle in ((12_300, 12_300, "Mpx"), (100_000, 100_000, "decompression bomb"),
-                         (40_000, 16, "longest side"), (15, 4000, "at least")):
+                         (40_000, 4_000, "longest side"), (15, 100, "at least"), (4000, 16, "times the shorter")):
         p = header_png(tmp_path / f"h{w}x{h}.png", w, h)
         assert main(["run", str(p), "--out", str(tmp_path / "out")]) == 2
         one_error(capsys, "IMAGE:", p.name, needle)
