@@ -711,8 +711,8 @@ def test_fit_template(worker, base, data):
     # KNOWN FAILURES (fit-template): bad --out / --report paths are tracebacks, not exit 2:
     # `fit-template --cls chair --out FILE/o.json --n=40 --variance=0.9` (FileExistsError),
     # `... --out DIR.png` (an existing folder: IsADirectoryError from the atomic rename),
-    # `... --out o.json --report /proc/x/o.json` (FileNotFoundError); they are never the
-    # broken part until fixed.
+    # `... --out o.json --report /proc/x/o.json` (FileNotFoundError), `--out=` (OSError: the
+    # atomic rename onto '.'); they are never the broken part until fixed.
     c = Case(data, ("--n", "--variance", "--keypointnet", *retry_known("--out", "--report")))
     argv = ["fit-template", "--cls", "chair", "--out", c.draw(out_file(d, (".json",), c.good("--out")))]
     argv += c.flag("--n", ("40",), ("0", "1"), p=1.0)
