@@ -102,6 +102,41 @@ def test_run_folder_and_intrinsics(tmp_path, fake_detector, capsys):
     assert len(lines) == 2 and "pitch 25 deg (given)" in lines[0]
 
 
+def test_run_estimates_eye_height_and_dumps_graphs(tmp_path, fake_detector, capsys):
+    import factors
+
+    img = _image(tmp_path / "a.png")
+    K = tmp_path / "cam_K.txt"
+    np.savetxt(K, CAM.K)
+    out, graphs = tmp_path / "out", tmp_path / "graphs"
+    assert main(["run", str(img), "--intrinsics", str(K), "--pitch", "25", "--out", str(out),
+                 "--dump-graphs", str(graphs)]) == 0
+    d = json.loads((out / "mockup.json").read_text())
+    eh = d["inference"]["eye_height"]
+    assert eh["source"] == "estimated" and eh["initial"] == 1.8
+    assert eh["value"] == pytest.approx(1.8, rel=0.1)  # the maps are of chairs seen from 1.8 m
+    assert Camera.from_dict(d["camera"]).center[1] == pytest.approx(eh["value"], abs=1e-3)
+    assert "(estimated)" in capsys.readouterr().out
+    side = json.loads((graphs / "a" / "round1.json").read_text())
+    g = factors.read_uai(graphs / "a" / "round1.uai")
+    assert g.compile().n_variables == side["variables"] == len(side["candidate_ids"]) > 0
+    assert side["status"] == d["inference"]["rounds"][0]["status"] == "OPTIMAL"
+    assert float(g.compile().energy(np.zeros(side["variables"], int))) == pytest.approx(0.0, abs=1e-9)
+    # the dumped graphs are a solver-study family
+    study = tmp_path / "study"
+    assert main(["bench-solvers", "--family", f"scenes:{graphs}", "--solvers", "hybrid",
+                 "--time-limit", "10", "--out", str(study), "--no-plots"]) == 0
+    recs = [json.loads(ln) for ln in (study / "results.jsonl").read_text().splitlines()]
+    assert recs and all(r["status"] == "OPTIMAL" for r in recs)
+    first = next(r for r in recs if r["instance"].endswith("round1.uai"))
+    assert first["energy"] == pytest.approx(d["inference"]["rounds"][0]["energy"], abs=1e-6)
+    # a height given (here through the camera file) is kept
+    cam = _camera_json(tmp_path / "cam.json")
+    assert main(["run", str(img), "--camera", str(cam), "--out", str(tmp_path / "o2")]) == 0
+    d2 = json.loads((tmp_path / "o2" / "mockup.json").read_text())
+    assert d2["inference"]["eye_height"] == {"value": 1.8, "source": "given"}
+
+
 @pytest.mark.parametrize("case", ["missing", "unreadable", "size", "fields", "solver", "config", "K"])
 def test_bad_input_exit_2(tmp_path, capsys, case):
     img = _image(tmp_path / "a.png")

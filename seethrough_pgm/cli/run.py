@@ -14,7 +14,13 @@ Camera: ``--camera CAMERA.json`` (``seethrough camera`` writes one), or ``--intr
 cam_K.txt`` with the rotation from ``--pitch`` or, without it, from
 ``seethrough_pgm.camera_estimation.estimate_camera`` with those intrinsics (the default pitch
 of 15 degrees where the estimate falls back); with neither option the whole camera is
-estimated. Eye height 1.8 m (``--height-m``).
+estimated. Eye height: ``--height-m`` fixes it; without it (and without ``--camera``, whose
+height is used as given) the SeeThrough methods start from the paper's 1.8 m and estimate it
+with the selection (objects of a class have a typical size), the mockup's camera at the
+estimate and ``inference.eye_height`` saying which it was. ``--dump-graphs DIR`` writes each
+round's factor graph as ``DIR/<image stem>/round<k>.uai`` with a ``round<k>.json`` sidecar
+(image, round, class and candidate id of every variable, status, energy), what
+``seethrough bench-solvers --family scenes:DIR`` reads.
 
 Images are checked from their headers before any model loads, then read one at a time (a
 folder of 10,000 photos holds one in memory); photos with a side over
@@ -49,7 +55,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pitch", type=float, metavar="DEG",
                         help="with --intrinsics: camera pitch in degrees, positive looking down "
                              "(default: estimated from the image, else 15)")
-    parser.add_argument("--height-m", type=float, default=1.8, help="eye height in metres (default 1.8)")
+    parser.add_argument("--height-m", type=float, default=None,
+                        help="eye height in metres (default: estimated with the selection, from "
+                             "1.8; with --camera, the camera's)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
     parser.add_argument("--solver", metavar="NAME", help="MAP solver (default: the config's, hybrid: exact, deterministic)")
     parser.add_argument("--no-pairwise", action="store_true", help="ablation: no scene prior")
@@ -62,6 +70,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", default="seethrough", metavar="NAME",
                         help="seethrough (default), no-pairwise, single-iteration, or a baseline: "
                              "detector, exemplar (see docs/baselines.md)")
+    parser.add_argument("--dump-graphs", metavar="DIR",
+                        help="write each selection round's factor graph: DIR/<image stem>/"
+                             "round<k>.uai and round<k>.json (for bench-solvers --family scenes:DIR)")
     parser.add_argument("--scheduler", metavar="ADDRESS",
                         help="Dask distributed scheduler (e.g. tcp://host:8786): one task per image "
                              "on its workers, same output layout and resume (needs the "
@@ -106,7 +117,9 @@ def _camera_for(args, img, size, fixed_camera, K):
     """
     import warnings
 
-    from seethrough_pgm.camera import DEFAULT_PITCH_DEG, Camera
+    from seethrough_pgm.camera import DEFAULT_EYE_HEIGHT, DEFAULT_PITCH_DEG, Camera
+
+    h_m = DEFAULT_EYE_HEIGHT if args.height_m is None else args.height_m  # a start when estimated
 
     W, H = size
     h, w = img.shape[:2]
@@ -120,7 +133,7 @@ def _camera_for(args, img, size, fixed_camera, K):
                            f"but the image is {W}x{H}")
         return (*both(fixed_camera), "camera file")
     if K is not None and args.pitch is not None:
-        return (*both(Camera.from_intrinsics(K, W, H, pitch_deg=args.pitch, height_m=args.height_m)),
+        return (*both(Camera.from_intrinsics(K, W, H, pitch_deg=args.pitch, height_m=h_m)),
                 f"intrinsics, pitch {args.pitch:g} deg (given)")
     try:
         from seethrough_pgm.camera_estimation import estimate_camera
@@ -131,7 +144,7 @@ def _camera_for(args, img, size, fixed_camera, K):
         K_work = None if K is None else both(Camera.from_intrinsics(K, W, H))[1].K
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            est = estimate_camera(img, K=K_work, height_m=args.height_m)
+            est = estimate_camera(img, K=K_work, height_m=h_m)
         cam_in = est.camera if (w, h) == (W, H) else est.camera.resized(W, H)
         if not est.fallback:
             how = "intrinsics, rotation estimated" if K is not None else "estimated"
@@ -139,9 +152,9 @@ def _camera_for(args, img, size, fixed_camera, K):
         if K is None:
             return cam_in, est.camera, "estimate fell back to a level camera"
     if K is None:
-        return (*both(Camera.look(height_m=args.height_m, width=W, height=H)),
+        return (*both(Camera.look(height_m=h_m, width=W, height=H)),
                 f"default (pitch {DEFAULT_PITCH_DEG:g} deg)")
-    return (*both(Camera.from_intrinsics(K, W, H, pitch_deg=DEFAULT_PITCH_DEG, height_m=args.height_m)),
+    return (*both(Camera.from_intrinsics(K, W, H, pitch_deg=DEFAULT_PITCH_DEG, height_m=h_m)),
             f"intrinsics, default pitch {DEFAULT_PITCH_DEG:g} deg (estimate fell back)")
 
 
@@ -299,7 +312,12 @@ def _setup(args):
     out = _checks.out_folder(args.out)
     if args.pitch is not None:
         _checks.finite(args.pitch, "--pitch", -90, 90, lo_open=True, hi_open=True)
-    _checks.finite(args.height_m, "--height-m", 0, _checks.MAX_HEIGHT_M, lo_open=True)
+    if args.height_m is not None:
+        _checks.finite(args.height_m, "--height-m", 0, _checks.MAX_HEIGHT_M, lo_open=True)
+    if getattr(args, "dump_graphs", None):
+        _checks.out_folder(args.dump_graphs, "--dump-graphs")
+        if args.method in ("detector", "exemplar"):
+            raise CLIError(f"--dump-graphs: method {args.method!r} solves no factor graph")
     images = _images(args.images)
     sizes = [_checks.check_image(p) for p in images]  # headers only
     if args.weights and not Path(args.weights).is_file():  # its bytes enter run_key below
@@ -378,7 +396,18 @@ def process_image(ctx: dict, p: Path, key: str) -> str:
     t0 = time.perf_counter()
     camera, cam_work, how = _camera_for(args, img, size, ctx["fixed_camera"], ctx["K"])
     t_cam = time.perf_counter() - t0
-    mockup = st.predict(img, cam_work)
+    kw = {}
+    if args.method not in ("detector", "exemplar"):
+        kw["estimate_height"] = _estimates_height(args)
+        kw["return_details"] = bool(getattr(args, "dump_graphs", None))
+    mockup = st.predict(img, cam_work, **kw)
+    if kw.get("return_details"):
+        mockup, details = mockup
+        dump_graphs(Path(args.dump_graphs) / p.stem, p, details["result"], mockup.inference["rounds"])
+    if kw.get("estimate_height"):  # the input's camera at the estimated height too
+        from seethrough_pgm.pipeline import scaled_camera
+
+        camera = scaled_camera(camera, float(mockup.camera.center[1]) / float(cam_work.center[1]))
     info = dict(mockup.inference)
     info["camera_source"] = how
     info["timings"] = {"camera": round(t_cam, 4), **info.get("timings", {})}
@@ -396,7 +425,9 @@ def process_image(ctx: dict, p: Path, key: str) -> str:
             shutil.rmtree(tmp, ignore_errors=True)
     dt = time.perf_counter() - t0
     ncand = sum(info.get("candidates", {}).values())
-    line = (f"{p.name}: {mockup.summary()} from {ncand} candidates, camera {how}, "
+    eh = info.get("eye_height") or {}
+    height = f", eye height {eh['value']:.2f} m ({eh['source'].split(':')[0]})" if eh else ""
+    line = (f"{p.name}: {mockup.summary()} from {ncand} candidates, camera {how}{height}, "
             f"{dt:.2f} s -> {final}")
     del img, mockup
     _release_memory()
@@ -404,6 +435,33 @@ def process_image(ctx: dict, p: Path, key: str) -> str:
 
 
 _LIBC: list = []
+
+
+def _estimates_height(args) -> bool:
+    """No eye height given (``--height-m``, or a camera file's): estimate it."""
+    return args.height_m is None and not args.camera
+
+
+def dump_graphs(folder: Path, image: Path, result, rounds) -> None:
+    """Each round's graph as ``round<k>.uai`` and its sidecar ``round<k>.json`` (atomically)."""
+    import factors
+    from seethrough_pgm.atomic import atomic_path, write_json
+
+    folder.mkdir(parents=True, exist_ok=True)
+    by_round = {int(r["iteration"]): r for r in rounds}
+    for rg in result.graphs:
+        if rg.graph.n_variables == 0:
+            continue
+        try:
+            with atomic_path(folder / f"round{rg.iteration}.uai") as tmp:
+                factors.write_uai(rg.graph, tmp)
+        except factors.FactorError as exc:
+            raise CLIError(f"--dump-graphs: {image.name} round {rg.iteration}: {exc}") from None
+        r = by_round.get(int(rg.iteration), {})
+        write_json(folder / f"round{rg.iteration}.json", {
+            "image": str(image), **rg.sidecar(),
+            **{k: r.get(k) for k in ("solver", "status", "stop_reason", "energy", "bound", "selected")},
+        })
 
 
 def _release_memory() -> None:
