@@ -2,7 +2,9 @@
 
 Every file a command writes goes through these helpers: the bytes go to a temporary file in
 the destination's folder (same file system, so :func:`os.replace` is atomic), are flushed and
-fsynced, then renamed over the destination.
+fsynced, then renamed over the destination. The new file gets the mode a plain
+``open(path, "w")`` would give it (``0o666`` less the umask), or the replaced file's mode where
+``path`` exists, never :func:`tempfile.mkstemp`'s private ``0o600``.
 """
 
 from __future__ import annotations
@@ -10,12 +12,40 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 __all__ = ["atomic_path", "write_bytes", "write_json", "write_text"]
+
+
+def _umask() -> int:
+    """The process's umask, read without changing it where the system tells (Linux
+    ``/proc/self/status``); else by ``os.umask`` set-and-restore."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _mode_for(path: Path) -> int:
+    """The permission bits the file at ``path`` should get: the existing file's, else those
+    of a new file made by ``open(path, "w")``."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        st = None
+    if st is not None and stat.S_ISREG(st.st_mode):
+        return stat.S_IMODE(st.st_mode)
+    return 0o666 & ~_umask()
 
 
 @contextlib.contextmanager
@@ -35,6 +65,7 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     tmp_p = Path(tmp)
     try:
         yield tmp_p
+        os.chmod(tmp_p, _mode_for(path))  # after the writer, which may have replaced the file
         with open(tmp_p, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp_p, path)
