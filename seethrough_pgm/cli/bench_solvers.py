@@ -6,7 +6,7 @@ import argparse
 import json
 import math
 
-from . import CLIError
+from . import CLIError, _checks
 
 NAME = "bench-solvers"
 HELP = "compare MAP solvers on a family of factor graphs (JSONL results, summary, plots)"
@@ -76,10 +76,17 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(f"--repeats must be >= 1, got {args.repeats}")
     if args.memory_mb < 0:
         raise CLIError(f"--memory-mb must be >= 0, got {args.memory_mb}")
+    _checks.int_in(args.workers, "--workers", 1)
     sizes = _ints(args.sizes, "--sizes")
     seeds = _ints(args.seeds, "--seeds")
     if any(s < 1 for s in sizes):
         raise CLIError(f"--sizes must be >= 1, got {sizes}")
+    bad_seed = next((s for s in seeds if not 0 <= s < 2**63), None)
+    if bad_seed is not None:
+        raise CLIError(f"--seeds must lie in [0, 2**63), got {bad_seed}")
+    # The study makes its folder first: one that cannot be (a file, under a file, unwritable,
+    # empty) is refused here, before any instance is built.
+    out = _checks.out_folder(args.out)
     params = _params(args.param, args.solvers)
     for name, ps in params.items():
         try:
@@ -90,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
             raise CLIError(str(exc)) from None
     try:
         res = run_study(
-            args.family, sizes, args.solvers, out=args.out, time_limit=args.time_limit,
+            args.family, sizes, args.solvers, out=out, time_limit=args.time_limit,
             repeats=args.repeats, seeds=seeds, solver_params=params, memory_mb=args.memory_mb,
             workers=args.workers, scheduler=args.scheduler, plots=not args.no_plots,
         )

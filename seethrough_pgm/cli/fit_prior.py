@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
+
+#: Largest ``--reg-covar``: the features are metres and radians, so a variance of 100 already
+#: flattens every component.
+MAX_REG_COVAR = 100.0
+#: Largest ``--max-distance`` (metres): pairs in one room.
+MAX_DISTANCE_M = 100.0
+#: Formats of ``--figure`` (matplotlib picks the format from the extension).
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
 
 NAME = "fit-prior"
 HELP = "fit a pair prior (5-component GMM over relative poses) on generated layouts"
@@ -13,7 +20,7 @@ HELP = "fit a pair prior (5-component GMM over relative poses) on generated layo
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenes", type=int, default=10000, help="number of training layouts")
     parser.add_argument("--seed", type=int, default=0, help="seed of the training layouts")
-    parser.add_argument("--out", type=Path, required=True, help="output prior JSON")
+    parser.add_argument("--out", required=True, help="output prior JSON")
     parser.add_argument("--classes", default="chair,chair",
                         help="FRAME,OTHER classes: the pose of OTHER in FRAME's frame (default chair,chair)")
     parser.add_argument("--components", type=int, default=5, help="mixture components (paper: 5)")
@@ -22,8 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--heldout", type=int, default=2000,
                         help="held-out layouts (seed --heldout-seed) to score against a single Gaussian; 0 skips")
     parser.add_argument("--heldout-seed", type=int, default=None, help="default: --seed + 1000")
-    parser.add_argument("--figure", type=Path, default=None, help="write a top-view density figure (PNG)")
-    parser.add_argument("--report", type=Path, default=None, help="write the held-out figures as JSON")
+    parser.add_argument("--figure", default=None, help="write a top-view density figure (PNG)")
+    parser.add_argument("--report", default=None, help="write the held-out figures as JSON")
 
 
 def _layouts(n: int, seed: int, families=None) -> tuple[list, int]:
@@ -47,19 +54,32 @@ def _layouts(n: int, seed: int, families=None) -> tuple[list, int]:
 
 def run(args: argparse.Namespace) -> int:
     from seethrough_pgm.atomic import atomic_path, write_text
-    from seethrough_pgm.cli import CLIError
+    from seethrough_pgm.cli import CLIError, _checks
     from seethrough_pgm.prior import PairPrior, relative_poses
     from seethrough_pgm.synth.scenes import HELD_OUT_FAMILY
 
+    # Every argument and output path is checked before the first layout is drawn.
     classes = tuple(c.strip() for c in args.classes.split(","))
     if len(classes) != 2 or not all(classes):
         raise CLIError(f"--classes must be FRAME,OTHER, got {args.classes!r}")
-    if args.scenes < 1:
-        raise CLIError(f"--scenes must be positive, got {args.scenes}")
-    if args.components < 1:
-        raise CLIError(f"--components must be positive, got {args.components}")
-    if not args.max_distance > 0:
-        raise CLIError(f"--max-distance must be positive, got {args.max_distance}")
+    from seethrough_pgm.synth.models import CLASSES
+
+    unknown = [c for c in classes if c not in CLASSES]
+    if unknown:
+        raise CLIError(f"--classes: unknown class {unknown[0]!r}; known: {', '.join(CLASSES)}")
+    _checks.int_in(args.scenes, "--scenes", 1)
+    _checks.int_in(args.seed, "--seed", 0, 2**32 - 1)  # scikit-learn's random_state range
+    if args.heldout_seed is not None:
+        _checks.int_in(args.heldout_seed, "--heldout-seed", 0, 2**63 - 1)
+    _checks.int_in(args.components, "--components", 1)
+    _checks.int_in(args.heldout, "--heldout", 0)
+    _checks.finite(args.reg_covar, "--reg-covar", 0, MAX_REG_COVAR, lo_open=True)
+    _checks.finite(args.max_distance, "--max-distance", 0, MAX_DISTANCE_M, lo_open=True)
+    _checks.out_file(args.out, "--out", (".json",))
+    if args.report is not None:
+        _checks.out_file(args.report, "--report", (".json",))
+    if args.figure is not None:
+        _checks.out_file(args.figure, "--figure", FIGURE_SUFFIXES)
     scenes, skipped = _layouts(args.scenes, args.seed)
     X = relative_poses(scenes, *classes, max_distance=args.max_distance)
     if len(X) < 2 * args.components:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import argparse
 
-from seethrough_pgm.cli import CLIError, out_folder_arg
+from seethrough_pgm.cli import CLIError, _checks
 
 NAME = "synth"
 HELP = "write a synthetic dataset: images, annotations, depth, masks and a manifest"
@@ -56,22 +56,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from seethrough_pgm.synth.dataset import _SEED_STRIDE
     from seethrough_pgm.synth.scenes import FAMILIES, HELD_OUT_FAMILY
 
-    if args.n < 0:
-        raise CLIError(f"--n: must be >= 0, got {args.n}")
-    if args.seed < 0:
-        raise CLIError(f"--seed: must be >= 0, got {args.seed}")
+    # Every argument and the output folder are checked before the first scene is drawn.
+    _checks.int_in(args.n, "--n", 1, None if args.layouts_only else _SEED_STRIDE)
+    _checks.int_in(args.seed, "--seed", 0, 2**63 - 1)
+    if args.bin_quota is not None:
+        _checks.int_in(args.bin_quota, "--bin-quota", 1)
     fams = None
-    if args.layouts:
-        fams = [f for item in args.layouts for f in item.split(",") if f]
+    if args.layouts is not None:
+        fams = [f.strip() for item in args.layouts for f in item.split(",") if f.strip()]
+        if not fams:
+            raise CLIError(f"--layouts: no family given (got {' '.join(args.layouts)!r}); "
+                           f"known: {', '.join(FAMILIES)}")
         bad = [f for f in fams if f not in FAMILIES]
         if bad:
             raise CLIError(f"--layouts: unknown family {bad[0]!r}; known: {', '.join(FAMILIES)}")
         if args.split in ("train", "val") and HELD_OUT_FAMILY in fams:
             raise CLIError(f"--layouts: the held-out family {HELD_OUT_FAMILY!r} may appear only in "
                            "--split test")
-    out = out_folder_arg(args.out)
+    size = None if args.layouts_only else parse_size(args.size)
+    out = _checks.out_folder(args.out)
     if args.layouts_only:
         from seethrough_pgm.synth.dataset import write_layouts
 
@@ -80,7 +86,6 @@ def run(args: argparse.Namespace) -> int:
         m = write_layouts(out, args.n, seed=args.seed, families=fams, progress=not args.quiet)
         print(f"wrote {m['n']} layouts to {out / 'scenes.jsonl'} ({m['scenes_per_layout']})")
         return 0
-    size = parse_size(args.size)
     from seethrough_pgm.synth.dataset import write_dataset
 
     try:
