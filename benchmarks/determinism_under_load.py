@@ -55,16 +55,22 @@ def differences(a, b, path="") -> list[str]:
 
 
 def run_all(images: list[Path], cams: dict, out: Path, extra: list[str]) -> dict:
+    """Each image twice: with its camera file, and with only its intrinsics (rotation from
+    the image, eye height estimated with the selection)."""
     res = {}
     for img in images:
-        o = out / img.stem
-        t0 = time.perf_counter()
-        subprocess.run(
-            [sys.executable, "-m", "seethrough_pgm.cli", "run", str(img), "--camera",
-             str(cams[img.stem]), "--out", str(o), *extra],
-            check=True, capture_output=True, text=True,
-        )
-        res[img.stem] = (json.loads((o / "mockup.json").read_text()), time.perf_counter() - t0)
+        for mode in ("camera", "intrinsics"):
+            o = out / mode / img.stem
+            cam = ["--camera", str(cams[img.stem])] if mode == "camera" else \
+                ["--intrinsics", str(cams[img.stem]).replace(".camera.json", ".K.txt")]
+            t0 = time.perf_counter()
+            subprocess.run(
+                [sys.executable, "-m", "seethrough_pgm.cli", "run", str(img), *cam, "--out",
+                 str(o), *extra],
+                check=True, capture_output=True, text=True,
+            )
+            res[f"{img.stem} {mode}"] = (json.loads((o / "mockup.json").read_text()),
+                                         time.perf_counter() - t0)
     return res
 
 
@@ -90,6 +96,8 @@ def main(argv=None) -> int:
             ann = json.loads((td / "data" / "annotations" / f"{img.stem}.json").read_text())
             cams[img.stem] = td / f"{img.stem}.camera.json"
             cams[img.stem].write_text(json.dumps(ann["camera"]))
+            (td / f"{img.stem}.K.txt").write_text(
+                "\n".join(" ".join(repr(float(v)) for v in row) for row in ann["camera"]["K"]) + "\n")
         quiet = run_all(images, cams, td / "quiet", extra)
         procs = [mp.Process(target=_spin, daemon=True) for _ in range(a.load)]
         for p in procs:
@@ -108,7 +116,8 @@ def main(argv=None) -> int:
         same = not diff
         same_all &= same
         rows.append({
-            "image": stem, "same": same, "differences": diff[:20], "objects": len(mq["objects"]),
+            "image": stem, "same": same,
+            "eye_height": mq["inference"].get("eye_height"), "differences": diff[:20], "objects": len(mq["objects"]),
             "rounds": [{k: r[k] for k in ("iteration", "status", "stop_reason", "energy", "selected")
                         if k in r} for r in mq["inference"]["rounds"]],
             "seconds_quiet": round(tq, 2), "seconds_loaded": round(tl, 2),
