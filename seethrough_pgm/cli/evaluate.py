@@ -21,7 +21,10 @@ import sys
 import time
 from pathlib import Path
 
-from seethrough_pgm.cli import CLIError, config_arg, out_folder_arg
+from seethrough_pgm.cli import CLIError, _checks, config_arg
+
+#: Most images ``--gallery`` draws.
+MAX_GALLERY = 100
 
 NAME = "evaluate"
 HELP = "run methods over a dataset folder (cached, resumable) and write metrics, tables and plots"
@@ -68,21 +71,26 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(f"--methods: unknown method {bad[0]!r}; known: {', '.join(METHODS)}")
     if not methods:
         raise CLIError("--methods: no method given")
-    if args.limit is not None and args.limit < 1:
-        raise CLIError(f"--limit: must be >= 1, got {args.limit}")
-    if not 0 <= args.tau_j < 1:
-        raise CLIError(f"--tau-j: must lie in [0, 1), got {args.tau_j}")
-    if not 0 < args.tau_theta <= 180:
-        raise CLIError(f"--tau-theta: must lie in (0, 180], got {args.tau_theta}")
+    # Every number and output folder is checked before the dataset is hashed or a model loaded.
+    if args.limit is not None:
+        _checks.int_in(args.limit, "--limit", 1)
+    _checks.int_in(args.order_seed, "--order-seed", 0, 2**63 - 1)
+    if args.minutes is not None:
+        _checks.finite(args.minutes, "--minutes", 0, lo_open=True)
+    _checks.int_in(args.gallery, "--gallery", 0, MAX_GALLERY)
+    _checks.finite(args.tau_j, "--tau-j", 0, 1, hi_open=True)
+    _checks.finite(args.tau_theta, "--tau-theta", 0, 180, lo_open=True)
     try:
         shard = tuple(int(v) for v in args.shard.split("/"))
         if len(shard) != 2 or not 0 <= shard[0] < shard[1]:
             raise ValueError
     except ValueError:
         raise CLIError(f"--shard: expected I/N with 0 <= I < N, got {args.shard!r}") from None
+    out = _checks.out_folder(args.out)
+    cache = _checks.out_folder(args.cache, "--cache") if args.cache else out
     data = Path(args.data)
-    try:
-        load_items(data, 1)
+    try:  # every image's header too: a decompression bomb is refused here, not per image
+        load_items(data, args.limit, args.order_seed)
     except (FileNotFoundError, ValueError) as exc:
         raise CLIError(f"--data: {exc}") from None
     if args.scheduler is not None and not args.report_only:
@@ -93,8 +101,6 @@ def run(args: argparse.Namespace) -> int:
         except (ImportError, ValueError) as exc:
             raise CLIError(f"--scheduler: {exc}") from None
     config = config_arg(args.config)
-    out = out_folder_arg(args.out)
-    cache = Path(args.cache) if args.cache else out
     bw = {}
     for item in args.baseline_weights:
         name, sep, path = item.partition("=")
@@ -110,8 +116,6 @@ def run(args: argparse.Namespace) -> int:
         study = Study(data, cache, methods, detector=detector, config=config, baseline_weights=bw)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
-    if args.minutes is not None and not args.minutes > 0:
-        raise CLIError(f"--minutes: must be > 0, got {args.minutes}")
     try:
         dirs = study.dirs  # hashes the dataset; a baseline factory is loaded here
     except (ValueError, FileNotFoundError) as exc:

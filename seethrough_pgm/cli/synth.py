@@ -32,6 +32,21 @@ def parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def _dataset_size(text: str) -> tuple[int, int]:
+    """:func:`parse_size`, within the image caps the commands that read a dataset apply
+    (:mod:`seethrough_pgm.images`: sides of at least 16 px, at most 10:1)."""
+    from seethrough_pgm.images import MAX_ASPECT, MIN_IMAGE_SIDE
+
+    w, h = parse_size(text)
+    if min(w, h) < MIN_IMAGE_SIDE:
+        raise CLIError(f"--size: each side must be at least {MIN_IMAGE_SIDE} px (the smallest image "
+                       f"evaluate and train-keypoints read), got {text!r}")
+    if max(w, h) > MAX_ASPECT * min(w, h):
+        raise CLIError(f"--size: the longer side may be at most {MAX_ASPECT:g} times the shorter, "
+                       f"got {text!r}")
+    return w, h
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n", type=int, required=True, help="number of images (or layouts)")
     parser.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
@@ -76,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
         if args.split in ("train", "val") and HELD_OUT_FAMILY in fams:
             raise CLIError(f"--layouts: the held-out family {HELD_OUT_FAMILY!r} may appear only in "
                            "--split test")
-    size = None if args.layouts_only else parse_size(args.size)
+    size = None if args.layouts_only else _dataset_size(args.size)
     out = _checks.out_folder(args.out)
     if args.layouts_only:
         from seethrough_pgm.synth.dataset import write_layouts

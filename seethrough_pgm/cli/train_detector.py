@@ -6,7 +6,12 @@ import argparse
 import shlex
 import sys
 
-from seethrough_pgm.cli import CLIError
+from seethrough_pgm.cli import CLIError, _checks
+
+#: Largest ``--lr`` accepted (Adam steps beyond this diverge).
+MAX_LR = 10.0
+#: Most torch threads ``--threads`` accepts.
+MAX_THREADS = 256
 
 NAME = "train-detector"
 HELP = "train the direct-detection baseline (CenterNet) on rendered data (resumes its checkpoint)"
@@ -42,16 +47,20 @@ def run(args: argparse.Namespace) -> int:
     for d in args.data + (args.val or []):
         if not Path(d).is_dir():
             raise CLIError(f"--data/--val {d}: no such folder")
-    if args.total_images < 1:
-        raise CLIError(f"--total-images must be >= 1, got {args.total_images}")
-    if args.minutes is not None and not args.minutes > 0:
-        raise CLIError(f"--minutes must be > 0, got {args.minutes}")
-    if args.batch_size < 1:
-        raise CLIError(f"--batch-size must be >= 1, got {args.batch_size}")
-    if args.threads < 1:
-        raise CLIError(f"--threads must be >= 1, got {args.threads}")
-    if args.eval_every < 1:
-        raise CLIError(f"--eval-every must be >= 1, got {args.eval_every}")
+    # Every number and output path is checked before the dataset is read.
+    _checks.int_in(args.total_images, "--total-images", 1)
+    if args.minutes is not None:
+        _checks.finite(args.minutes, "--minutes", 0, lo_open=True)
+    _checks.int_in(args.batch_size, "--batch-size", 1)
+    _checks.int_in(args.threads, "--threads", 1, MAX_THREADS)
+    _checks.int_in(args.eval_every, "--eval-every", 1)
+    _checks.finite(args.lr, "--lr", 0, MAX_LR, lo_open=True)
+    _checks.int_in(args.seed, "--seed", 0, 2**63 - 1)
+    _checks.out_file(args.out, "--out", (".pt",))  # its .json goes beside it
+    if args.checkpoint:
+        _checks.out_file(args.checkpoint, "--checkpoint")
+    if args.cache:
+        _checks.out_folder(args.cache, "--cache")
     cfg = DetectorTrainConfig(total_images=args.total_images, minutes=args.minutes,
                               batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                               threads=args.threads, eval_every=args.eval_every)

@@ -17,7 +17,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from seethrough_pgm.cli import CLIError, config_arg, keypoint_detector_arg
+from seethrough_pgm.cli import CLIError, _checks, config_arg, keypoint_detector_arg
 
 NAME = "tune"
 HELP = "tune the inference hyper-parameters by TPE on LocAng F1 over val scenes"
@@ -43,18 +43,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from seethrough_pgm.config import InferenceConfig
+    from seethrough_pgm.evaluation.study import load_items
     from seethrough_pgm.evaluation.tuning import SPACE, check_split, tune
 
-    if args.scenes < 1:
-        raise CLIError(f"--scenes: must be >= 1, got {args.scenes}")
-    if args.trials < 1:
-        raise CLIError(f"--trials: must be >= 1, got {args.trials}")
+    # Every number and output path is checked before the first scene is read.
+    _checks.int_in(args.scenes, "--scenes", 1)
+    _checks.int_in(args.trials, "--trials", 1)
+    _checks.int_in(args.seed, "--seed", 0, 2**32 - 1)  # the sampler's numpy RandomState range
+    if args.minutes is not None:
+        _checks.finite(args.minutes, "--minutes", 0, lo_open=True)
+    out = _checks.out_file(args.out, "--out", (".json",))
+    _checks.out_file(str(out.with_name(out.stem + ".tuning.json")), "--out (its .tuning.json)")
     data = Path(args.data)
     if not (data / "annotations").is_dir():
         raise CLIError(f"--data: {args.data!r} has no annotations/ folder (not a `seethrough synth` dataset)")
-    try:
+    try:  # the manifest, and the headers of the images tuned on (a decompression bomb is refused)
+        load_items(data, args.scenes, order_seed=None)
         check_split(data)
-    except ValueError as exc:
+    except (FileNotFoundError, ValueError) as exc:
         raise CLIError(f"--data: {exc}") from None
     space = None
     if args.params:
@@ -78,7 +84,6 @@ def run(args: argparse.Namespace) -> int:
     cfg = (base or InferenceConfig()).replace(**res["best"])
     from seethrough_pgm.atomic import atomic_path, write_text
 
-    out = Path(args.out)
     with atomic_path(out) as tmp:  # a reader never sees half a config
         cfg.save(tmp)
     record = dict(res)

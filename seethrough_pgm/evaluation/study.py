@@ -94,7 +94,13 @@ def load_items(data: str | Path, limit: int | None = None, order_seed: int | Non
     ------
     FileNotFoundError
         Where the folder, its ``annotations/`` or an annotation's image is missing.
+    ValueError
+        Where the folder disagrees with its manifest (:func:`check_dataset`), or an image
+        returned is outside the caps of :mod:`seethrough_pgm.images` (a decompression bomb, a
+        file that is no image, a grey or tiny one), checked from its header alone.
     """
+    from seethrough_pgm.images import image_size
+
     root = Path(data)
     ann_dir = root / "annotations"
     if not ann_dir.is_dir():
@@ -116,6 +122,8 @@ def load_items(data: str | Path, limit: int | None = None, order_seed: int | Non
         if limit < 0:
             raise ValueError(f"limit must be >= 0, got {limit}")
         items = items[:limit]
+    for it in items:  # headers only: what run_item decodes is within the caps
+        image_size(it.image)
     return items
 
 

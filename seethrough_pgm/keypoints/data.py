@@ -160,6 +160,10 @@ def load_keypoint_data(
         files = files[:limit]
     if not files:
         raise ValueError(f"no annotations found in {[str(f) for f in folders]}")
+    from seethrough_pgm.images import image_size
+
+    for ip, _ in files:  # headers only, before anything decodes: a bomb is refused up front
+        image_size(ip, colour=False)
 
     key = hashlib.sha1(
         json.dumps(
@@ -190,12 +194,18 @@ def load_keypoint_data(
     sizes = np.zeros((N, 2), np.int32)
     ratio = np.zeros(N, np.float32)
     for n, (ip, ap) in enumerate(tqdm(files, desc="reading dataset", disable=not progress)):
-        with Image.open(ip) as im:
-            sizes[n] = im.size
-            images[n], r, _ = _letterbox(im, (iw, ih))
+        try:
+            with Image.open(ip) as im:
+                sizes[n] = im.size
+                images[n], r, _ = _letterbox(im, (iw, ih))
+        except (OSError, SyntaxError) as exc:  # truncated or corrupt data (the header was fine)
+            raise ValueError(f"{ip}: cannot decode the image ({type(exc).__name__}: {exc})") from None
         ratio[n] = r
-        ann = json.loads(ap.read_text())
-        p, f, b = annotation_arrays(ann, config)
+        try:
+            ann = json.loads(ap.read_text())
+            p, f, b = annotation_arrays(ann, config)
+        except (UnicodeDecodeError, KeyError, TypeError, IndexError, ValueError) as exc:
+            raise ValueError(f"{ap}: not a readable annotation ({type(exc).__name__}: {exc})") from None
         # original pixel centres -> input pixel centres
         per.append(((p + 0.5) * r - 0.5, f, b))
     M = max(1, max(len(b) for _, _, b in per))

@@ -398,16 +398,29 @@ class SynthDataset:
         return len(self.files)
 
     def image(self, i: int) -> np.ndarray:
-        """RGB uint8 [H, W, 3]."""
-        return np.asarray(Image.open(self.root / self.files[i]["image"]).convert("RGB"))
+        """RGB uint8 [H, W, 3] (the caps of :mod:`seethrough_pgm.images` apply: a file outside
+        them, a decompression bomb say, is an :class:`~seethrough_pgm.images.ImageError`)."""
+        from seethrough_pgm.images import read_image
+
+        return read_image(self.root / self.files[i]["image"])[0]
+
+    def _open(self, i: int, key: str):
+        """The PIL image of file ``key`` of image ``i``, its header checked against the caps."""
+        from seethrough_pgm.images import image_size
+
+        p = self.root / self.files[i][key]
+        image_size(p, colour=False)
+        return Image.open(p)
 
     def depth(self, i: int) -> np.ndarray:
         """Depth in metres, float32 [H, W] (0 = nothing hit)."""
-        return np.asarray(Image.open(self.root / self.files[i]["depth"]), np.float32) / 1000.0
+        with self._open(i, "depth") as im:
+            return np.asarray(im, np.float32) / 1000.0
 
     def mask(self, i: int) -> np.ndarray:
         """Object ids int32 [H, W]: i + 1 for scene.objects[i], 0 for the room."""
-        return np.asarray(Image.open(self.root / self.files[i]["mask"]), np.int32)
+        with self._open(i, "mask") as im:
+            return np.asarray(im, np.int32)
 
     def annotation(self, i: int) -> Annotation:
         """The validated annotation of image ``i``."""
