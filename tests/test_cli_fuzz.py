@@ -358,9 +358,9 @@ def scene_file(draw, d: Path, good: bool = True):
 
 
 @st.composite
-def out_dir(draw, d: Path, good: bool = True, skip=()):
+def out_dir(draw, d: Path, good: bool = True):
     kind = draw(st.sampled_from(["fresh", "nested", "existing"] if good else
-                                [k for k in ("file", "under_file", "unwritable", "empty") if k not in skip]))
+                                ["file", "under_file", "unwritable", "empty"]))
     if kind == "fresh":
         return str(d / "out")
     if kind == "nested":
@@ -381,6 +381,7 @@ def out_dir(draw, d: Path, good: bool = True, skip=()):
 
 @st.composite
 def out_file(draw, d: Path, suffixes, good: bool = True, skip=()):
+    """An output file path; ``skip``: bad kinds that are valid for this flag (any extension)."""
     kind = draw(st.sampled_from(["good"] if good else
                                 [k for k in ("bad_ext", "no_ext", "folder", "under_file", "unwritable",
                                              "empty") if k not in skip]))
@@ -403,17 +404,6 @@ def out_file(draw, d: Path, suffixes, good: bool = True, skip=()):
     return "/proc/seethrough-fuzz/" + name
 
 
-def known(*inputs: str) -> tuple[str, ...]:
-    """Inputs left out of a strategy as known failures of another engineer's command (each
-    named at its call); SEETHROUGH_FUZZ_ALL=1 puts them back, to see whether they are fixed."""
-    return () if os.environ.get("SEETHROUGH_FUZZ_ALL") else inputs
-
-
-def retry_known(*parts: str) -> tuple[str, ...]:
-    """Parts never broken while they are known failures (see :func:`known`)."""
-    return parts if os.environ.get("SEETHROUGH_FUZZ_ALL") else ()
-
-
 #: Numbers no numeric flag should take: each command's own bad values are added to these.
 BAD_NUMBERS = ("nan", "inf", "-inf", "-1", "1e308", "-1e308", "abc", "")
 
@@ -431,13 +421,10 @@ class Case:
     def draw(self, strategy):
         return self.data.draw(strategy)
 
-    def flag(self, flag: str, good_values, bad_values=(), p: float = 0.4, skip=()) -> list[str]:
-        """``[flag=value]``: a bad value where this flag is the broken part, else maybe a good one.
-
-        ``skip``: bad values left out (known failures of a command, named where it is called).
-        """
+    def flag(self, flag: str, good_values, bad_values=(), p: float = 0.4) -> list[str]:
+        """``[flag=value]``: a bad value where this flag is the broken part, else maybe a good one."""
         if not self.good(flag):
-            bad = tuple(v for v in tuple(bad_values) + BAD_NUMBERS if v not in skip)
+            bad = tuple(bad_values) + BAD_NUMBERS
             return [f"{flag}={self.draw(st.sampled_from(bad))}"]
         if good_values and self.draw(st.floats(0, 1)) <= p:
             return [f"{flag}={self.draw(st.sampled_from(tuple(good_values)))}"]
@@ -581,7 +568,7 @@ def uai_file(draw, d: Path, good: bool = True):
 @st.composite
 def data_dir(draw, d: Path):
     """A dataset folder that is not one (these commands' valid runs train or evaluate for minutes)."""
-    kind = draw(st.sampled_from(["missing", "empty", "file", "bad_manifest", "images_only"]))
+    kind = draw(st.sampled_from(["missing", "empty", "file", "bad_manifest", "images_only", "bomb"]))
     p = d / f"data{next(_counter)}"
     if kind == "empty":
         p.mkdir()
@@ -593,6 +580,12 @@ def data_dir(draw, d: Path):
     elif kind == "images_only":
         (p / "images").mkdir(parents=True)
         (p / "images" / "a.png").write_bytes(_png_bytes(np.zeros((20, 20, 3), np.uint8)))
+    elif kind == "bomb":  # a dataset's layout, its one image a decompression bomb
+        for sub in ("images", "annotations"):
+            (p / sub).mkdir(parents=True)
+        side = draw(st.sampled_from([40_000, 2**31 - 1]))  # beyond the caps (12000 is within)
+        (p / "images" / "00000.png").write_bytes(_bomb_png(side, side))
+        (p / "annotations" / "00000.json").write_text(json.dumps({"schema": "seethrough.annotation"}))
     return str(p)
 
 
@@ -614,16 +607,12 @@ def test_solve(worker, base, data):
     check(worker, argv)
 
 
-@settings(max_examples=10, **SETTINGS)
+@settings(max_examples=20, **SETTINGS)
 @given(data=st.data())
 def test_bench_solvers(worker, base, data):
     d = _case_dir(base)
-    # KNOWN FAILURES (solvers/study.py run_study's out.mkdir): a bad --out is a traceback, not
-    # exit 2: `bench-solvers --family chairs --out FILE --no-plots --sizes 10 --solvers icm
-    # --time-limit=0.5 --repeats=1` (FileExistsError) and `--out FILE/sub` (NotADirectoryError);
-    # --out is never the broken part until fixed.
     c = Case(data, ("--family", "--sizes", "--solvers", "--time-limit", "--repeats", "--memory-mb",
-                    "--workers", *retry_known("--out")))
+                    "--workers", "--seeds", "--out"))
     fam = "chairs" if c.good("--family") else c.draw(st.sampled_from(
         ["bogus", f"uai:{d / 'none'}", f"scenes:{d / 'none'}", "uai:", "random:x"]))
     argv = ["bench-solvers", "--family", fam, "--out", c.draw(out_dir(d, c.good("--out"))), "--no-plots"]
@@ -633,124 +622,186 @@ def test_bench_solvers(worker, base, data):
     argv += c.flag("--repeats", ("1",), ("0",), p=1.0)
     argv += c.flag("--memory-mb", (), ("0",))
     argv += c.flag("--workers", (), ("0", "100000"))
+    argv += c.flag("--seeds", ("0", "1,2"), (",", "0,-1", "99999999999999999999999"))
     check(worker, argv)
 
 
-@settings(max_examples=12, **SETTINGS)
+@settings(max_examples=30, **SETTINGS)
 @given(data=st.data())
 def test_synth(worker, base, data):
     d = _case_dir(base)
     c = Case(data, ("--n", "--seed", "--out", "--size", "--layouts", "--bin-quota"))
-    # KNOWN FAILURES (synth): --out under an existing file gives a NotADirectoryError traceback,
-    # e.g. `synth --n=2 --out FILE/sub --quiet --seed=3 --size=64x48`, and one that cannot be
-    # created a FileNotFoundError (`synth --n=2 --out /proc/x/out ...`); `--layouts ''` gives
-    # numpy's "ValueError: high <= 0"; left out until fixed.
-    argv = ["synth", c.flag("--n", ("1", "2"), ("0", "1.5"), p=1.0)[0],
-            "--out", c.draw(out_dir(d, c.good("--out"), skip=known("under_file", "unwritable"))), "--quiet"]
-    argv += c.flag("--seed", ("3",), (), p=0.3)
-    argv += c.flag("--size", ("64x48",), ("0x0", "axb", "99999x99999", "8x8"), p=1.0)
+    argv = ["synth", c.flag("--n", ("1", "2"), ("0", "1.5", "99999999999"), p=1.0)[0],
+            "--out", c.draw(out_dir(d, c.good("--out"))), "--quiet"]
+    argv += c.flag("--seed", ("3",), ("99999999999999999999",), p=0.3)
+    argv += c.flag("--size", ("64x48",), ("0x0", "axb", "99999x99999", "8x8", "640x16"), p=1.0)
     if not c.good("--layouts"):
-        argv += ["--layouts", c.draw(st.sampled_from([v for v in ("bogus", "", "dining,bogus")
-                                                      if v not in known("")]))]
-    argv += c.flag("--bin-quota", (), ("0",))
+        v = c.draw(st.sampled_from(["bogus", "", ",", "dining,bogus"]))
+        argv += [f"--layouts={v}"] if c.draw(st.booleans()) else ["--layouts", v]
+    elif c.draw(st.booleans()):
+        argv += ["--layouts", "dining"]
+    argv += c.flag("--bin-quota", ("3",), ("0",))
     check(worker, argv)
 
 
-@settings(max_examples=10, **SETTINGS)
+@settings(max_examples=30, **SETTINGS)
 @given(data=st.data())
 def test_evaluate(worker, base, data):
     d = _case_dir(base)
-    c = Case(data, ("--methods", "--out", "--limit", "--minutes", "--shard", "--tau-j", "--gallery",
-                    "--config"))
+    c = Case(data, ("--methods", "--out", "--cache", "--limit", "--minutes", "--shard", "--tau-j",
+                    "--tau-theta", "--gallery", "--order-seed", "--config"))
     argv = ["evaluate", "--data", c.draw(data_dir(d)), "--out", c.draw(out_dir(d, c.good("--out")))]
+    if not c.good("--cache"):
+        argv += ["--cache", c.draw(out_dir(d, False))]
     argv += c.flag("--methods", ("seethrough",), ("bogus", ",", "seethrough,bogus"))
     argv += c.flag("--limit", ("1",), ("0",))
     argv += c.flag("--minutes", (), ("0",))
     argv += c.flag("--shard", ("0/1",), ("2/1", "a/b", "0/0", "1/-1"))
-    argv += c.flag("--tau-j", (), ("2",))
-    argv += c.flag("--gallery", (), ())
+    argv += c.flag("--tau-j", (), ("2", "1"))
+    argv += c.flag("--tau-theta", (), ("0", "181"))
+    argv += c.flag("--gallery", ("0", "2"), ("1000",))
+    argv += c.flag("--order-seed", ("3",), ("99999999999999999999",))
     if not c.good("--config"):
         argv += ["--config", c.draw(scene_file(d, False))]
     check(worker, argv)
 
 
-@settings(max_examples=10, **SETTINGS)
+@settings(max_examples=25, **SETTINGS)
 @given(data=st.data())
 def test_fit_prior(worker, base, data):
     d = _case_dir(base)
-    # KNOWN FAILURES (fit-prior): bad --report / --figure paths are tracebacks, not exit 2:
-    # `fit-prior --out o.json --scenes=20 --heldout=0 --report DIR.png` (an existing folder:
-    # IsADirectoryError from the atomic rename), `... --report /proc/x/o.json`
-    # (FileNotFoundError), `... --figure FILE/o.png` (FileExistsError); they are never the
-    # broken part until fixed.
-    # `--reg-covar` nan, inf or -1 reach scikit-learn's InvalidParameterError as a traceback
-    # (`fit-prior --out o.json --scenes=20 --reg-covar=-1 --heldout=0`): never broken either.
-    c = Case(data, ("--scenes", "--seed", "--out", "--components", "--max-distance",
-                    "--heldout", "--classes", *retry_known("--figure", "--report", "--reg-covar")))
+    c = Case(data, ("--scenes", "--seed", "--heldout-seed", "--out", "--components", "--max-distance",
+                    "--heldout", "--classes", "--figure", "--report", "--reg-covar"))
     argv = ["fit-prior", "--out", c.draw(out_file(d, (".json",), c.good("--out")))]
     argv += c.flag("--scenes", ("20",), ("0",), p=1.0)
-    # KNOWN FAILURE (fit-prior): a negative seed gives numpy's ValueError traceback ("expected
-    # non-negative integer"), e.g. `fit-prior --out o.json --scenes=20 --seed=-1 --components=2
-    # --heldout=0`; left out until fixed.
-    argv += c.flag("--seed", (), (), skip=known("-1"))
+    argv += c.flag("--seed", ("1",), ("4294967296",))
+    argv += c.flag("--heldout-seed", (), ("99999999999999999999",))
     argv += c.flag("--components", ("2",), ("0",))
-    argv += c.flag("--reg-covar", (), ("0",))
-    argv += c.flag("--max-distance", (), ("0",))
+    argv += c.flag("--reg-covar", ("0.05",), ("0", "1e6"))
+    argv += c.flag("--max-distance", ("2",), ("0", "1e6"))
     argv += c.flag("--heldout", ("0",), ("0.5", "-3"), p=1.0)
     argv += c.flag("--classes", (), ("chair", "chair,unicorn", ","))
     for flag, suffixes in (("--figure", (".png",)), ("--report", (".json",))):
-        if not c.good(flag):
-            argv += [flag, c.draw(out_file(d, suffixes, False))]
+        if not c.good(flag) or c.draw(st.floats(0, 1)) < 0.2:
+            argv += [flag, c.draw(out_file(d, suffixes, c.good(flag)))]
     check(worker, argv)
 
 
-@settings(max_examples=8, **SETTINGS)
+@settings(max_examples=20, **SETTINGS)
 @given(data=st.data())
 def test_fit_template(worker, base, data):
     d = _case_dir(base)
-    # KNOWN FAILURES (fit-template): bad --out / --report paths are tracebacks, not exit 2:
-    # `fit-template --cls chair --out FILE/o.json --n=40 --variance=0.9` (FileExistsError),
-    # `... --out DIR.png` (an existing folder: IsADirectoryError from the atomic rename),
-    # `... --out o.json --report /proc/x/o.json` (FileNotFoundError), `--out=` (OSError: the
-    # atomic rename onto '.'); they are never the broken part until fixed.
-    c = Case(data, ("--n", "--variance", "--keypointnet", *retry_known("--out", "--report")))
+    c = Case(data, ("--n", "--seed", "--variance", "--keypointnet", "--out", "--report"))
     argv = ["fit-template", "--cls", "chair", "--out", c.draw(out_file(d, (".json",), c.good("--out")))]
     argv += c.flag("--n", ("40",), ("0", "1"), p=1.0)
+    argv += c.flag("--seed", ("2",), ("99999999999999999999",))
     argv += c.flag("--variance", ("0.9",), ("0", "1.5"))
-    if not c.good("--report"):
-        argv += ["--report", c.draw(out_file(d, (".json",), False))]
+    if not c.good("--report") or c.draw(st.floats(0, 1)) < 0.2:
+        argv += ["--report", c.draw(out_file(d, (".json",), c.good("--report")))]
     if not c.good("--keypointnet"):
-        argv += ["--source", "keypointnet", "--keypointnet", c.draw(data_dir(d))]
+        if c.draw(st.booleans()):
+            argv += ["--source", "keypointnet"]
+        argv += ["--keypointnet", c.draw(data_dir(d))]
     check(worker, argv)
 
 
-@settings(max_examples=8, **SETTINGS)
+@settings(max_examples=30, **SETTINGS)
 @given(data=st.data())
 def test_train(worker, base, data):
     d = _case_dir(base)
     cmd = data.draw(st.sampled_from(["train-keypoints", "train-detector"]))
-    c = Case(data, ("--out", "--minutes", "--batch-size", "--lr", "--seed"))
+    c = Case(data, ("--out", "--minutes", "--batch-size", "--lr", "--seed", "--checkpoint", "--cache",
+                    "--epochs" if cmd == "train-keypoints" else "--total-images",
+                    "--threads" if cmd == "train-detector" else "--input-size"))
     argv = [cmd, "--data", c.draw(data_dir(d)), "--out", c.draw(out_file(d, (".pt",), c.good("--out"))),
             "--no-progress"]
-    argv += c.flag("--minutes", ("0.05",), ("0",), p=1.0)
-    argv += c.flag("--batch-size", (), ("0",))
-    argv += c.flag("--lr", (), ("0",))
-    argv += c.flag("--seed", (), ())
+    if c.good("--epochs"):  # --epochs and --minutes exclude each other
+        argv += c.flag("--minutes", ("0.05",), ("0",), p=1.0)
+    else:
+        argv += c.flag("--epochs", (), ("0", "1.5"))
+    if cmd == "train-detector":
+        argv += c.flag("--total-images", ("100",), ("0",))
+        argv += c.flag("--threads", ("1",), ("0", "100000"))
+    else:
+        argv += c.flag("--input-size", ("64x48",), ("0x0", "axb", "63x48"))
+    argv += c.flag("--batch-size", ("4",), ("0",))
+    argv += c.flag("--lr", ("0.001",), ("0", "1e6"))
+    argv += c.flag("--seed", ("1",), ("99999999999999999999",))
+    if not c.good("--checkpoint"):
+        argv += ["--checkpoint", c.draw(out_file(d, (".ckpt",), False, skip=("bad_ext", "no_ext")))]
+    if not c.good("--cache"):
+        argv += ["--cache", c.draw(out_dir(d, False))]
     check(worker, argv)
 
 
-@settings(max_examples=6, **SETTINGS)
+@settings(max_examples=20, **SETTINGS)
 @given(data=st.data())
 def test_tune(worker, base, data):
     d = _case_dir(base)
-    c = Case(data, ("--scenes", "--trials", "--minutes", "--params", "--out"))
+    c = Case(data, ("--scenes", "--trials", "--minutes", "--params", "--seed", "--out"))
     argv = ["tune", "--data", c.draw(data_dir(d)), "--out", c.draw(out_file(d, (".json",), c.good("--out"))),
             "--quiet"]
     argv += c.flag("--scenes", ("2",), ("0",), p=1.0)
     argv += c.flag("--trials", ("1",), ("0",), p=1.0)
     argv += c.flag("--minutes", (), ("0",))
     argv += c.flag("--params", (), ("bogus", ",", "tau_m,bogus"))
+    argv += c.flag("--seed", ("1",), ("4294967296",))
     check(worker, argv)
+
+
+# The inputs these commands once answered with a traceback (exit 1), each now refused up front
+# with exit 2 and one line naming the flag; the strategies above draw them too, this pins them.
+FORMER_FAILURES = (
+    ("bench-solvers", "--out", "{file}"),
+    ("bench-solvers", "--out", "{file}/sub"),
+    ("synth", "--out", "{file}/sub"),
+    ("synth", "--out", "/proc/seethrough-fuzz/out"),
+    ("synth", "--layouts=", None),
+    ("synth", "--out=", None),
+    ("fit-prior", "--seed=-1", None),
+    ("fit-prior", "--reg-covar=-1", None),
+    ("fit-prior", "--reg-covar=nan", None),
+    ("fit-prior", "--reg-covar=inf", None),
+    ("fit-prior", "--reg-covar=-1e308", None),
+    ("fit-prior", "--report", "{dir}.png"),
+    ("fit-prior", "--report", "{dir}.json"),
+    ("fit-prior", "--report", "/proc/seethrough-fuzz/o.json"),
+    ("fit-prior", "--figure", "{file}/o.png"),
+    ("fit-template", "--out", "{file}/o.json"),
+    ("fit-template", "--out", "{dir}.png"),
+    ("fit-template", "--out", "{dir}.json"),
+    ("fit-template", "--out", "/proc/seethrough-fuzz/o.json"),
+    ("fit-template", "--report", "/proc/seethrough-fuzz/o.json"),
+    ("fit-template", "--out=", None),
+)
+_BASE_ARGV = {
+    "bench-solvers": ["--family", "chairs", "--out", "{d}/out", "--no-plots", "--sizes", "10",
+                      "--solvers", "icm", "--time-limit=0.5", "--repeats=1"],
+    "synth": ["--n=2", "--out", "{d}/out", "--quiet", "--seed=3", "--size=64x48"],
+    "fit-prior": ["--out", "{d}/o.json", "--scenes=20", "--components=2", "--heldout=0"],
+    "fit-template": ["--cls", "chair", "--out", "{d}/o.json", "--n=40", "--variance=0.9"],
+}
+
+
+@pytest.mark.parametrize("cmd,flag,value", FORMER_FAILURES, ids=lambda v: str(v))
+def test_former_failures_are_refused(worker, base, cmd, flag, value):
+    d = _case_dir(base)
+    (d / "afile").write_text("x")
+    for name in ("adir.png", "adir.json"):
+        (d / name).mkdir()
+    argv = [cmd] + [a.format(d=d) for a in _BASE_ARGV[cmd]]
+    name = flag.split("=")[0]
+    given = [flag] if value is None else [flag, value.format(file=d / "afile", dir=d / "adir")]
+    if name in argv:  # replace the base's value of the flag
+        i = argv.index(name)
+        del argv[i:i + 2]
+    argv += given
+    before = sorted(os.listdir(worker.cwd))
+    r = check(worker, argv)
+    assert r["rc"] == 2 and name in r["stderr"], f"seethrough {' '.join(argv)}: {r['stderr']}"
+    assert sorted(os.listdir(worker.cwd)) == before  # nothing written into the working folder
+    assert not any(p.name not in ("afile", "adir.png", "adir.json") for p in d.iterdir()), \
+        f"seethrough {' '.join(argv)} wrote {sorted(p.name for p in d.iterdir())}"
 
 
 def test_every_command_is_driven():
