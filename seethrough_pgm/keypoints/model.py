@@ -27,8 +27,26 @@ CHAIR_KEYPOINTS: tuple[str, ...] = _models.CHAIR8
 TABLE_KEYPOINTS: tuple[str, ...] = _models.TABLE_KEYPOINTS
 
 
+class ClassChannels:
+    """Output channels of a network config whose ``classes`` are ``((name, keypoints), ...)``."""
+
+    @property
+    def channels(self) -> tuple[str, ...]:
+        """Keypoint name per output channel."""
+        return tuple(k for _, kps in self.classes for k in kps)
+
+    @property
+    def channel_classes(self) -> tuple[str, ...]:
+        """Object class per output channel."""
+        return tuple(c for c, kps in self.classes for _ in kps)
+
+    @property
+    def num_channels(self) -> int:
+        return len(self.channels)
+
+
 @dataclass(frozen=True)
-class ModelConfig:
+class ModelConfig(ClassChannels):
     """Architecture and output layout of a :class:`KeypointNet`.
 
     Attributes
@@ -69,20 +87,6 @@ class ModelConfig:
             raise ValueError(
                 f"input_size must be multiples of 4, at least 32, got {self.input_size}"
             )
-
-    @property
-    def channels(self) -> tuple[str, ...]:
-        """Keypoint name per output channel."""
-        return tuple(k for _, kps in self.classes for k in kps)
-
-    @property
-    def channel_classes(self) -> tuple[str, ...]:
-        """Object class per output channel."""
-        return tuple(c for c, kps in self.classes for _ in kps)
-
-    @property
-    def num_channels(self) -> int:
-        return len(self.channels)
 
     def to_dict(self) -> dict:
         d = asdict(self)

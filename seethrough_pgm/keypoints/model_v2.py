@@ -28,7 +28,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from .backbone import FEATURE_CHANNELS, FEATURE_STRIDES, MEAN_255, STD_255, efficientnet_lite0
-from .model import CHAIR_KEYPOINTS, KeypointNet
+from .model import CHAIR_KEYPOINTS, ClassChannels, KeypointNet
 
 __all__ = ["ARCH", "EfficientKeypointConfig", "EfficientKeypointNet", "centre_heatmaps"]
 
@@ -36,7 +36,7 @@ ARCH = "efficientnet_lite0_fpn"
 
 
 @dataclass(frozen=True)
-class EfficientKeypointConfig:
+class EfficientKeypointConfig(ClassChannels):
     """Architecture and output layout of an :class:`EfficientKeypointNet`.
 
     Attributes
@@ -85,18 +85,6 @@ class EfficientKeypointConfig:
         if W % self.stride or H % self.stride or W < 64 or H < 64:
             raise ValueError(f"input_size must be multiples of the stride ({self.stride}), at least "
                              f"64, got {self.input_size}")
-
-    @property
-    def channels(self) -> tuple[str, ...]:
-        return tuple(k for _, kps in self.classes for k in kps)
-
-    @property
-    def channel_classes(self) -> tuple[str, ...]:
-        return tuple(c for c, kps in self.classes for _ in kps)
-
-    @property
-    def num_channels(self) -> int:
-        return len(self.channels)
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -375,6 +375,26 @@ def _split_folders(data) -> tuple[list[Path], list[Path] | None]:
     return train_dirs, (val_dirs or None)
 
 
+def train_val_data(data, val, model_config, cache_dir, config, progress: bool = True):
+    """``(train, val, train_dirs, val_dirs)``: KeypointData of ``val`` (a folder) or the data's
+    ``val`` folder, else of a seeded ``config.val_fraction`` of the training images (``val_dirs``
+    then empty), and the folders they came from."""
+    train_dirs, val_dirs = _split_folders(data)
+    if val is not None:
+        val_dirs = [Path(val)]
+    full = load_keypoint_data(train_dirs, model_config, cache_dir, progress=progress)
+    if val_dirs:
+        vdata = load_keypoint_data(val_dirs, model_config, cache_dir, progress=progress)
+        tdata = full
+    else:
+        order = np.random.default_rng(config.seed).permutation(len(full))
+        nv = max(1, int(round(config.val_fraction * len(full))))
+        vdata, tdata = full.subset(np.sort(order[:nv])), full.subset(np.sort(order[nv:]))
+    if len(tdata) == 0:
+        raise ValueError("no training images left after the validation split")
+    return tdata, vdata, train_dirs, val_dirs
+
+
 def train(
     data: str | Path | Sequence[str | Path],
     out: str | Path,
@@ -413,19 +433,8 @@ def train(
         model_config = ModelConfig.from_dict(state["model_config"])
     model_config = model_config or ModelConfig()
 
-    train_dirs, val_dirs = _split_folders(data)
-    if val is not None:
-        val_dirs = [Path(val)]
-    full = load_keypoint_data(train_dirs, model_config, cache_dir, progress=progress)
-    if val_dirs:
-        vdata = load_keypoint_data(val_dirs, model_config, cache_dir, progress=progress)
-        tdata = full
-    else:
-        order = np.random.default_rng(config.seed).permutation(len(full))
-        nv = max(1, int(round(config.val_fraction * len(full))))
-        vdata, tdata = full.subset(np.sort(order[:nv])), full.subset(np.sort(order[nv:]))
-    if len(tdata) == 0:
-        raise ValueError("no training images left after the validation split")
+    tdata, vdata, train_dirs, val_dirs = train_val_data(data, val, model_config, cache_dir, config,
+                                                        progress)
 
     torch.manual_seed(config.seed)
     model = KeypointNet(model_config)

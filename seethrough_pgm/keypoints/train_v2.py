@@ -44,7 +44,6 @@ import torch
 
 from seethrough_pgm.atomic import atomic_path
 
-from .data import load_keypoint_data
 from .evaluate import choose_threshold, f1_score, format_metrics
 from .maps import keypoint_maps
 from .model import CHAIR_KEYPOINTS, TABLE_KEYPOINTS, count_parameters
@@ -55,13 +54,13 @@ from .train import (
     TrainConfig,
     _augment,
     _dataset_seeds,
-    _split_folders,
     evaluate_model,
     flip_permutation,
     plain,
     quality_focal_loss,
     resume_state,
     save_weights,
+    train_val_data,
 )
 
 __all__ = ["TrainV2Config", "train_v2", "make_targets_v2", "targets_torch", "gauss_maps_torch",
@@ -291,18 +290,8 @@ def train_v2(data, out, config: TrainV2Config, model_config: EfficientKeypointCo
     if dev.type == "cpu":
         torch.set_num_threads(int(config.threads))
 
-    train_dirs, val_dirs = _split_folders(data)
-    if val is not None:
-        val_dirs = [Path(val)]
-    full = load_keypoint_data(train_dirs, model_config, cache_dir, progress=False)
-    if val_dirs:
-        vdata, tdata = load_keypoint_data(val_dirs, model_config, cache_dir, progress=False), full
-    else:
-        order = np.random.default_rng(config.seed).permutation(len(full))
-        nv = max(1, int(round(config.val_fraction * len(full))))
-        vdata, tdata = full.subset(np.sort(order[:nv])), full.subset(np.sort(order[nv:]))
-    if len(tdata) == 0:
-        raise ValueError("no training images left after the validation split")
+    tdata, vdata, train_dirs, val_dirs = train_val_data(data, val, model_config, cache_dir, config,
+                                                        progress=False)
 
     torch.manual_seed(config.seed)
     fresh_start = state is None and init is None
