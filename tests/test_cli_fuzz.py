@@ -684,6 +684,8 @@ def test_fit_prior(worker, base, data):
     for flag, suffixes in (("--figure", (".png",)), ("--report", (".json",))):
         if not c.good(flag) or c.draw(st.floats(0, 1)) < 0.2:
             argv += [flag, c.draw(out_file(d, suffixes, c.good(flag)))]
+            if c.good(flag) and flag == "--report":  # o.json is --out's name
+                argv[-1] = str(d / "report.json")
     check(worker, argv)
 
 
@@ -697,7 +699,8 @@ def test_fit_template(worker, base, data):
     argv += c.flag("--seed", ("2",), ("99999999999999999999",))
     argv += c.flag("--variance", ("0.9",), ("0", "1.5"))
     if not c.good("--report") or c.draw(st.floats(0, 1)) < 0.2:
-        argv += ["--report", c.draw(out_file(d, (".json",), c.good("--report")))]
+        argv += ["--report", c.draw(out_file(d, (".json",), c.good("--report")))
+                 if not c.good("--report") else str(d / "report.json")]
     if not c.good("--keypointnet"):
         if c.draw(st.booleans()):
             argv += ["--source", "keypointnet"]
@@ -773,6 +776,8 @@ FORMER_FAILURES = (
     ("fit-template", "--out", "/proc/seethrough-fuzz/o.json"),
     ("fit-template", "--report", "/proc/seethrough-fuzz/o.json"),
     ("fit-template", "--out=", None),
+    ("fit-prior", "--report", "{d}/o.json"),  # --out's file: the report would replace the prior
+    ("fit-template", "--report", "{d}/o.json"),
 )
 _BASE_ARGV = {
     "bench-solvers": ["--family", "chairs", "--out", "{d}/out", "--no-plots", "--sizes", "10",
@@ -791,7 +796,7 @@ def test_former_failures_are_refused(worker, base, cmd, flag, value):
         (d / name).mkdir()
     argv = [cmd] + [a.format(d=d) for a in _BASE_ARGV[cmd]]
     name = flag.split("=")[0]
-    given = [flag] if value is None else [flag, value.format(file=d / "afile", dir=d / "adir")]
+    given = [flag] if value is None else [flag, value.format(file=d / "afile", dir=d / "adir", d=d)]
     if name in argv:  # replace the base's value of the flag
         i = argv.index(name)
         del argv[i:i + 2]

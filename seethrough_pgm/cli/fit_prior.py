@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 #: Largest ``--reg-covar``: the features are metres and radians, so a variance of 100 already
 #: flattens every component.
@@ -78,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
     _checks.out_file(args.out, "--out", (".json",))
     if args.report is not None:
         _checks.out_file(args.report, "--report", (".json",))
+        if Path(args.report).resolve() == Path(args.out).resolve():
+            raise CLIError(f"--report: {args.report!r} is the --out file; the report would replace it")
     if args.figure is not None:
         _checks.out_file(args.figure, "--figure", FIGURE_SUFFIXES)
     scenes, skipped = _layouts(args.scenes, args.seed)

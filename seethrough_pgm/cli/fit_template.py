@@ -49,6 +49,8 @@ def run(args: argparse.Namespace) -> int:
     _checks.out_file(args.out, "--out", (".json",))
     if args.report is not None:
         _checks.out_file(args.report, "--report", (".json",))
+        if Path(args.report).resolve() == Path(args.out).resolve():
+            raise CLIError(f"--report: {args.report!r} is the --out file; the report would replace it")
     names = CHAIR_KEYPOINTS if args.cls == "chair" else TABLE_KEYPOINTS
 
     def keypointnet(split: str):
