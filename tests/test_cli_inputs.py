@@ -13,16 +13,15 @@ import zlib
 
 import numpy as np
 import pytest
+from conftest import FAKE_CAM_ARGS, FAKE_POSES
 from PIL import Image
 
 from seethrough_pgm import images
 from seethrough_pgm.camera import Camera
 from seethrough_pgm.cli import main
-from seethrough_pgm.geometry import object_to_world
-from seethrough_pgm.keypoints import Heatmaps, keypoint_maps, peaks
 
-CAM = Camera.look(height_m=1.8, pitch_deg=25, fov_deg=60, width=160, height=120)
-POSES = np.array([[-0.35, 3.0, 0.0, 1.0], [0.35, 3.0, 0.0, 1.0]])
+CAM = Camera.look(**FAKE_CAM_ARGS)
+POSES = np.array(FAKE_POSES)
 
 
 def _chunk(kind: bytes, data: bytes) -> bytes:
@@ -78,46 +77,6 @@ def no_model(monkeypatch):
         raise AssertionError("the pipeline was built before the input was refused")
 
     monkeypatch.setattr(SeeThrough, "__init__", refuse)
-
-
-class FixedDetector:
-    """The same maps (two chairs seen by CAM) for any image, which must be CAM's size."""
-
-    sigma = 3.0
-
-    def __init__(self, obj):
-        kp = np.stack([object_to_world(obj.template.mean_, *p) for p in POSES])
-        m = (0.9 * keypoint_maps(CAM.project(kp), (120, 160), 3.0)).max(0)
-        self.hm = Heatmaps(m.astype(np.float32), obj.channels, (160, 120),
-                           classes=(obj.name,) * len(obj.channels))
-        self.seen = []
-
-    def heatmaps(self, image):
-        self.seen.append(np.asarray(image).shape)
-        return self.hm
-
-    def peaks(self, hm, threshold=0.3, nms_radius=6.0):
-        return peaks(hm, threshold, nms_radius)
-
-
-@pytest.fixture
-def fake_detector(monkeypatch):
-    from seethrough_pgm.candidates import CandidateConfig
-    from seethrough_pgm.keypoints.detector import KeypointDetector
-    from seethrough_pgm.objects import ObjectClass
-    from seethrough_pgm.pipeline import SeeThrough
-
-    obj = ObjectClass.load("chair", priors=False)
-    det = FixedDetector(obj)
-    monkeypatch.setattr(KeypointDetector, "load_default", classmethod(lambda cls, **kw: det))
-    orig = SeeThrough.__init__
-
-    def small(self, *a, **kw):
-        kw.setdefault("candidate_config", CandidateConfig(n_starts=4, init_iters=15, refine_iters=8))
-        orig(self, *a, **kw)
-
-    monkeypatch.setattr(SeeThrough, "__init__", small)
-    return det
 
 
 # ---------------------------------------------------------------- large photos

@@ -6,54 +6,14 @@ import json
 
 import numpy as np
 import pytest
+from conftest import FAKE_CAM_ARGS, FAKE_POSES
 from PIL import Image
 
 from seethrough_pgm.camera import Camera
 from seethrough_pgm.cli import main
-from seethrough_pgm.geometry import object_to_world
-from seethrough_pgm.keypoints import Heatmaps, keypoint_maps, peaks
 
-CAM = Camera.look(height_m=1.8, pitch_deg=25, fov_deg=60, width=160, height=120)
-POSES = np.array([[-0.35, 3.0, 0.0, 1.0], [0.35, 3.0, 0.0, 1.0]])
-
-
-class FixedDetector:
-    """Stand-in detector: the same maps (two chairs seen by CAM) for any image."""
-
-    sigma = 3.0
-
-    def __init__(self, obj):
-        kp = np.stack([object_to_world(obj.template.mean_, *p) for p in POSES])
-        uv = CAM.project(kp)
-        m = (0.9 * keypoint_maps(uv, (120, 160), 3.0)).max(0)
-        self.hm = Heatmaps(m.astype(np.float32), obj.channels, (160, 120),
-                           classes=(obj.name,) * len(obj.channels))
-
-    def heatmaps(self, image):
-        return self.hm
-
-    def peaks(self, hm, threshold=0.3, nms_radius=6.0):
-        return peaks(hm, threshold, nms_radius)
-
-
-@pytest.fixture
-def fake_detector(monkeypatch):
-    from seethrough_pgm.candidates import CandidateConfig
-    from seethrough_pgm.keypoints.detector import KeypointDetector
-    from seethrough_pgm.objects import ObjectClass
-    from seethrough_pgm.pipeline import SeeThrough
-
-    obj = ObjectClass.load("chair", priors=False)
-    det = FixedDetector(obj)
-    monkeypatch.setattr(KeypointDetector, "load_default", classmethod(lambda cls, **kw: det))
-    orig = SeeThrough.__init__
-
-    def small(self, *a, **kw):  # fewer starts: the test's two chairs need no more
-        kw.setdefault("candidate_config", CandidateConfig(n_starts=4, init_iters=15, refine_iters=8))
-        orig(self, *a, **kw)
-
-    monkeypatch.setattr(SeeThrough, "__init__", small)
-    return det
+CAM = Camera.look(**FAKE_CAM_ARGS)
+POSES = np.array(FAKE_POSES)
 
 
 def _image(path, size=(160, 120)):
