@@ -27,7 +27,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=9100)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--estimate", action="store_true", help="time estimate_camera as the camera stage")
-    ap.add_argument("--solver", default="cpsat")
+    ap.add_argument("--solver", default="hybrid", help="the config's default solver")
     ap.add_argument("--weights", help="detector weights (default: the shipped ones)")
     ap.add_argument("--simulated-maps", action="store_true",
                     help="time the network's forward pass as 'detect' but feed the later stages "
