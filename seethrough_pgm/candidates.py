@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -248,6 +248,28 @@ class CandidateConfig:
         precision (docs/candidates.md).
         """
         kw = {"azimuth_offsets_deg": (0.0,), "tau_u": 7.5, "keep_unrefined": True, "max_candidates": 600}
+        kw.update(changes)
+        return cls(**kw)
+
+    #: Depth hypotheses of :meth:`all_sizes`: 0.6-1.45 of the free fit's scale (the defaults:
+    #: 0.75-1.3), densified by ``depth_step_m`` as usual.
+    ALL_SIZES_DEPTH_SCALES: ClassVar[tuple[float, ...]] = (0.6, 0.7, 0.8, 0.9, 1.1, 1.2, 1.3, 1.45)
+
+    @classmethod
+    def all_sizes(cls, **changes: Any) -> CandidateConfig:
+        """Chairs of every size (about 0.7x-1.3x the procedural ones: children's chairs and
+        stools to lounge chairs): a weak scale regulariser (``alpha1=0.1`` instead of 1) and
+        depth hypotheses over 0.6-1.45 (:attr:`ALL_SIZES_DEPTH_SCALES`); ``changes`` override
+        any field. Opt-in; the defaults are unchanged.
+
+        Why: the pair fit's image residual is tiny in its units (pixels / width, squared: a
+        3 px miss costs 1e-4), so ``alpha1 (s - 1)^2`` (0.09 at s = 0.7) decides the scale of a
+        two-keypoint fit, which lands near 1 and misses the chair, or is dropped by
+        ``max_init_rms``; raised pairs then look for it along depth hypotheses that reach only
+        0.75x the (biased) free fit. ``benchmarks/chair_scale.py`` measures it
+        (docs/candidates.md, "Chairs of every size").
+        """
+        kw: dict[str, Any] = {"alpha1": 0.1, "depth_scales": cls.ALL_SIZES_DEPTH_SCALES}
         kw.update(changes)
         return cls(**kw)
 

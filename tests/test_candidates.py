@@ -385,3 +385,23 @@ def test_high_recall_preset():
     assert CandidateConfig.high_recall(max_candidates=50).max_candidates == 50
     with pytest.raises(ValueError, match="max_candidates"):
         CandidateConfig.high_recall(max_candidates=0)
+
+
+def test_all_sizes_preset_recovers_small_and_large_chairs(chair, cam):
+    # only the two back-top corners of a chair 0.7x (a child's chair) or 1.3x the template: the
+    # free pair fit keeps the scale near 1 (alpha1 (s-1)^2 outweighs the image residual), so the
+    # chair must come from a depth hypothesis, and the defaults' 0.75-1.3 do not reach it
+    g = (0.2, 3.5, 0.3)
+    for s in (0.7, 1.3):
+        uv = cam.project(object_to_world(chair.template.mean_, *g, s))
+        pk = {chair.keypoint_names[0]: uv[0:1], chair.keypoint_names[1]: uv[1:2]}
+        assert not _hit(generate_candidates(chair, cam, pk), g), s
+        assert _hit(generate_candidates(chair, cam, pk, config=CandidateConfig.all_sizes()), g), s
+    a, d = CandidateConfig.all_sizes(), CandidateConfig()
+    assert (a.alpha1, a.depth_scales) == (0.1, CandidateConfig.ALL_SIZES_DEPTH_SCALES)
+    assert min(a.depth_scales) <= 0.6 and max(a.depth_scales) >= 1.45
+    assert (a.tau_u, a.max_candidates, a.scale_range) == (d.tau_u, d.max_candidates, d.scale_range)
+    assert (d.alpha1, d.depth_scales) == (1.0, (0.75, 0.85, 0.9, 0.95, 1.05, 1.1, 1.15, 1.3))  # unchanged
+    assert CandidateConfig.all_sizes(max_candidates=50).max_candidates == 50
+    with pytest.raises(ValueError, match="depth_scales"):
+        CandidateConfig.all_sizes(depth_scales=(0.0,))
