@@ -98,9 +98,13 @@ class InferenceConfig:
         one CP-SAT worker), so the same image gives the same selection on an idle or a
         saturated machine.
     solver_params : dict
-        Keyword hyper-parameters for the solver. The default's ``time_limit`` (300 s) is only a
-        safety net, far above a round's typical time (milliseconds); when it fires, the round's
-        ``status`` is not ``OPTIMAL`` and its ``stop_reason`` is ``time_limit``.
+        Keyword hyper-parameters for the solver. The default bounds hybrid's CP-SAT components
+        by work, not time (``cpsat_deterministic_time`` 30: CP-SAT's deterministic seconds, 8x
+        the hardest round seen on the test split), so even a round that hits it gives the same
+        answer on any machine (``FEASIBLE``, stop reason ``iteration_limit``). ``time_limit``
+        (300 s) is only a safety net, far above a round's typical time (median 0.02 s); when it
+        fires, the round's ``status`` is not ``OPTIMAL`` and its ``stop_reason`` is
+        ``time_limit``.
     seed : int
         Seed for everything random downstream (the solver's ``seed`` where it takes one and
         ``solver_params`` does not set it).
@@ -130,7 +134,8 @@ class InferenceConfig:
     iterations: int = 3
     refit: bool = True
     solver: str = "hybrid"
-    solver_params: dict = field(default_factory=lambda: {"time_limit": 300.0})
+    solver_params: dict = field(
+        default_factory=lambda: {"time_limit": 300.0, "cpsat_deterministic_time": 30.0})
     seed: int = 0
     candidates: dict = field(default_factory=dict)
 
@@ -199,10 +204,21 @@ class InferenceConfig:
             raise ValueError(f"config field 'candidates': {exc}") from None
 
     def replace(self, **changes: Any) -> InferenceConfig:
-        """A copy with ``changes`` applied (validated)."""
+        """A copy with ``changes`` applied (validated).
+
+        A new ``solver`` without new ``solver_params`` keeps the parameters the new solver
+        takes (e.g. ``time_limit``) and drops those of the old one (e.g. hybrid's
+        ``cpsat_deterministic_time`` for ``cpsat``).
+        """
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
         if unknown:
             raise ValueError(f"unknown config field {sorted(unknown)[0]!r}")
+        if "solver" in changes and "solver_params" not in changes and changes["solver"] != self.solver:
+            import solvers
+
+            if changes["solver"] in solvers.registered():
+                names = set(solvers.get(changes["solver"]).param_names())
+                changes["solver_params"] = {k: v for k, v in self.solver_params.items() if k in names}
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:

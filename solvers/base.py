@@ -351,8 +351,8 @@ class Solver:
     def validate_params(self) -> None:
         """Raise ``ValueError`` naming the parameter and value when one is out of range.
 
-        One rule from the signature's defaults: ``time_limit`` and ``*_time_limit`` are None
-        or finite > 0 (seconds); a parameter whose default is a bool takes a bool; an int
+        One rule from the signature's defaults: ``time_limit``, ``*_time_limit`` and
+        ``*deterministic_time`` are None or finite > 0 (seconds); a parameter whose default is a bool takes a bool; an int
         default takes an integer >= 0 (``seed``: any integer); a float default takes a finite
         number >= 0; a number given where the default is None must be finite. Subclasses
         extend it for tighter ranges.
@@ -362,7 +362,7 @@ class Solver:
             v = getattr(self, k)
             d = sig.parameters[k].default
             where = f"solver {self.name!r}: parameter {k}"
-            if k == "time_limit" or k.endswith("_time_limit"):
+            if k == "time_limit" or k.endswith(("_time_limit", "deterministic_time")):
                 if v is None and (k == "time_limit" or d is None):
                     continue
                 if (

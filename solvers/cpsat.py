@@ -268,6 +268,10 @@ class CPSAT(Solver):
         Where CP-SAT ends without any solution (time limit), the start (``init``, else the
         unary argmin) is returned made feasible by :func:`solvers.feasibility.repair` within
         this many seconds.
+    max_deterministic_time : float or None
+        CP-SAT's work limit (``max_deterministic_time``, in its deterministic seconds): with
+        one worker the run, and where the limit stops it its answer, is the same on an idle
+        and a loaded machine (stop reason ``iteration_limit``). None: no work limit.
 
     Notes
     -----
@@ -292,8 +296,10 @@ class CPSAT(Solver):
         relative_gap: float = 0.0,
         log: bool = False,
         repair_time_limit: float = 5.0,
+        max_deterministic_time: float | None = None,
     ) -> None:
         self.time_limit = time_limit
+        self.max_deterministic_time = max_deterministic_time
         self.repair_time_limit = repair_time_limit
         self.num_workers = num_workers
         self.linearization_level = linearization_level
@@ -321,6 +327,8 @@ class CPSAT(Solver):
         p.log_search_progress = bool(self.log)
         if self.relative_gap:
             p.relative_gap_limit = float(self.relative_gap)
+        if self.max_deterministic_time is not None:
+            p.max_deterministic_time = float(self.max_deterministic_time)
         run.check_time()
         left = run.time_left()
         if left is not None:
@@ -356,6 +364,8 @@ class CPSAT(Solver):
                 status, stop = Status.FEASIBLE, StopReason.CALLBACK
             elif self.relative_gap:
                 status, stop = Status.FEASIBLE, StopReason.COMPLETED
+            elif self._work_limited(solver):
+                status, stop = Status.FEASIBLE, StopReason.ITERATION_LIMIT
             else:
                 status, stop = Status.FEASIBLE, StopReason.TIME_LIMIT
             return Outcome(labels, status, bound=bound, info=info, stop_reason=stop)
@@ -372,5 +382,13 @@ class CPSAT(Solver):
             if rs == RepairStatus.FEASIBLE:
                 fallback = fixed
         # finite energy: FEASIBLE, else UNKNOWN (the wrapper decides from the energy)
-        return Outcome(fallback, Status.UNKNOWN, info=info,
-                       stop_reason=StopReason.TIME_LIMIT if run.time_limit is not None else None)
+        if self._work_limited(solver):
+            stop = StopReason.ITERATION_LIMIT
+        else:
+            stop = StopReason.TIME_LIMIT if run.time_limit is not None else None
+        return Outcome(fallback, Status.UNKNOWN, info=info, stop_reason=stop)
+
+    def _work_limited(self, solver) -> bool:
+        """CP-SAT stopped on its deterministic work limit (not the clock)."""
+        lim = self.max_deterministic_time
+        return lim is not None and solver.deterministic_time >= 0.99 * float(lim)

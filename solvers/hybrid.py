@@ -133,6 +133,10 @@ class Hybrid(Solver):
         loaded CPUs, so a second process adds no CPU time, only pickling.
     parallel_min_size : int
         Smallest residual (variables) worth a worker (~15 ms for the fork and the pipe).
+    cpsat_deterministic_time : float or None
+        Work limit of each CP-SAT component (CP-SAT's ``max_deterministic_time``, one worker):
+        where it stops a component, the answer is ``FEASIBLE`` with stop reason
+        ``iteration_limit``, the same on an idle and a loaded machine. None: none.
     """
 
     name = "hybrid"
@@ -153,7 +157,9 @@ class Hybrid(Solver):
         report_min_size: int = 20,
         workers: int = 1,
         parallel_min_size: int = 800,
+        cpsat_deterministic_time: float | None = None,
     ):
+        self.cpsat_deterministic_time = cpsat_deterministic_time
         self.report_min_size = report_min_size
         self.workers = workers
         self.parallel_min_size = parallel_min_size
@@ -250,6 +256,7 @@ class Hybrid(Solver):
                 xc, b, st, meth = solve_binary_component(
                     cu, ce, ct, chv, chs, max_width=self.max_width,
                     milp_max_size=self.milp_max_size, time_limit=_left(run), seed=self.seed,
+                    cpsat_params=self._cpsat_params(),
                 )
             done[c] = (xc, b, st, meth)
             x[idx[nodes]] = xc
@@ -268,6 +275,7 @@ class Hybrid(Solver):
                     done[c] = solve_binary_component(
                         cu, ce, ct, chv, chs, max_width=self.max_width,
                         milp_max_size=self.milp_max_size, time_limit=_left(run), seed=self.seed,
+                        cpsat_params=self._cpsat_params(),
                     )
                 x[idx[order[starts[c] : starts[c + 1]]]] = done[c][0]
             info["worker_components"] = len(got)
@@ -299,8 +307,16 @@ class Hybrid(Solver):
         else:
             bound = red.bound if len(done) < k else max(red.bound, const + comp_bound - q2)
         stop = StopReason.TIME_LIMIT if timed_out else None
+        if stop is None and status == Status.FEASIBLE and self.cpsat_deterministic_time is not None:
+            stop = StopReason.ITERATION_LIMIT  # a CP-SAT component ran out of its work budget
         return Outcome(x, status=status, bound=bound, persistent=red.fixed.copy(), info=info,
                        stop_reason=stop)
+
+    def _cpsat_params(self) -> dict:
+        """Extra parameters of the CP-SAT components (its work limit, where set)."""
+        if self.cpsat_deterministic_time is None:
+            return {}
+        return {"max_deterministic_time": float(self.cpsat_deterministic_time)}
 
     def _general(self, graph: CompiledGraph, init, run: Run) -> Outcome:
         k, lab = graph_components(graph)
@@ -330,7 +346,8 @@ class Hybrid(Solver):
                 if whole and np.isfinite(b):
                     b += float(graph.constant)  # graph_tables leaves the constant out
             except TooWide:
-                params = {"time_limit": _left(run), "num_workers": 1, "linearization_level": 2, "seed": self.seed}
+                params = {"time_limit": _left(run), "num_workers": 1, "linearization_level": 2, "seed": self.seed,
+                          **self._cpsat_params()}
                 r = get("cpsat")(**params).solve(sub, init=None if init is None else np.asarray(init)[nodes])
                 lx, st, b, meth = r.labels, r.status, r.bound, "cpsat"
                 stops.append(r.stop_reason)

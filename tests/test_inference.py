@@ -283,3 +283,12 @@ def test_round_graphs_are_what_the_solver_minimised():
         assert set(r.graphs[1].candidate_ids.tolist()).isdisjoint(np.flatnonzero(sel).tolist())
     assert g0.sidecar()["candidate_ids"] == [0, 1, 2]
     assert not infer({"chair": cands}, {"chair": hm}, CAM, prior, cfg, sigma=SIGMA).graphs
+
+
+def test_another_solver_keeps_only_the_parameters_it_takes():
+    cfg = InferenceConfig.load_default()
+    assert "cpsat_deterministic_time" in cfg.solver_params
+    c2 = cfg.replace(solver="cpsat")
+    assert c2.solver_params == {"time_limit": cfg.solver_params["time_limit"]}
+    assert cfg.replace(solver="cpsat", solver_params={"num_workers": 2}).solver_params == {"num_workers": 2}
+    assert cfg.replace(pairwise=False).solver_params == cfg.solver_params

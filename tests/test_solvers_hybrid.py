@@ -102,3 +102,22 @@ def test_decompose_refuses_up_front():
         s.solve(g)
     ok = solvers.solve(g, "decompose", solver="bruteforce")
     assert ok.status == solvers.Status.OPTIMAL and len(ok.labels) == len(v)
+
+
+def test_cpsat_components_take_a_deterministic_work_limit():
+    from solvers.base import Status, StopReason
+
+    g = chairs(120, seed=3)
+    # every residual component to CP-SAT (no elimination, no HiGHS)
+    kw = {"max_width": 1, "milp_max_size": 0}
+    full = solvers.solve(g, "hybrid", **kw)
+    assert full.status == Status.OPTIMAL and full.info["methods"].get("cpsat")
+    cut = [solvers.solve(g, "hybrid", cpsat_deterministic_time=1e-6, **kw) for _ in range(2)]
+    assert all(r.status == Status.FEASIBLE and r.stop_reason == StopReason.ITERATION_LIMIT for r in cut)
+    assert np.array_equal(cut[0].labels, cut[1].labels) and cut[0].energy >= full.energy
+    roomy = solvers.solve(g, "hybrid", cpsat_deterministic_time=60.0, **kw)
+    assert roomy.status == Status.OPTIMAL and roomy.energy == pytest.approx(full.energy)
+    with pytest.raises(ValueError, match="cpsat_deterministic_time"):
+        solvers.solve(g, "hybrid", cpsat_deterministic_time=-1.0)
+    r = solvers.solve(g, "cpsat", max_deterministic_time=1e-6)
+    assert r.stop_reason == StopReason.ITERATION_LIMIT and r.status in (Status.FEASIBLE, Status.UNKNOWN)
