@@ -190,3 +190,23 @@ def out_file(path: str, flag: str, suffixes: tuple[str, ...] | None = None) -> P
         raise CLIError(f"{flag}: {path!r} exists and is read-only")
     _writable_dir(_nearest_existing(p.parent, flag, path), flag, path)
     return p
+
+
+#: Largest learning rate a training command accepts.
+MAX_LR = 10.0
+
+
+def training_args(args) -> None:
+    """The flags every training command shares: ``--minutes``, ``--batch-size``, ``--lr``,
+    ``--seed``, ``--out`` (a ``.pt``; its ``.json`` goes beside it), ``--checkpoint`` and
+    ``--cache``."""
+    if args.minutes is not None:
+        finite(args.minutes, "--minutes", 0, lo_open=True)
+    int_in(args.batch_size, "--batch-size", 1)
+    finite(args.lr, "--lr", 0, MAX_LR, lo_open=True)
+    int_in(args.seed, "--seed", 0, 2**63 - 1)
+    out_file(args.out, "--out", (".pt",))
+    if args.checkpoint:
+        out_file(args.checkpoint, "--checkpoint")
+    if args.cache:
+        out_folder(args.cache, "--cache")

@@ -9,7 +9,6 @@ import sys
 from seethrough_pgm.cli import CLIError, _checks
 
 #: Largest ``--lr`` accepted (Adam steps beyond this diverge).
-MAX_LR = 10.0
 #: Most torch threads ``--threads`` accepts.
 MAX_THREADS = 256
 
@@ -49,18 +48,9 @@ def run(args: argparse.Namespace) -> int:
             raise CLIError(f"--data/--val {d}: no such folder")
     # Every number and output path is checked before the dataset is read.
     _checks.int_in(args.total_images, "--total-images", 1)
-    if args.minutes is not None:
-        _checks.finite(args.minutes, "--minutes", 0, lo_open=True)
-    _checks.int_in(args.batch_size, "--batch-size", 1)
     _checks.int_in(args.threads, "--threads", 1, MAX_THREADS)
     _checks.int_in(args.eval_every, "--eval-every", 1)
-    _checks.finite(args.lr, "--lr", 0, MAX_LR, lo_open=True)
-    _checks.int_in(args.seed, "--seed", 0, 2**63 - 1)
-    _checks.out_file(args.out, "--out", (".pt",))  # its .json goes beside it
-    if args.checkpoint:
-        _checks.out_file(args.checkpoint, "--checkpoint")
-    if args.cache:
-        _checks.out_folder(args.cache, "--cache")
+    _checks.training_args(args)
     cfg = DetectorTrainConfig(total_images=args.total_images, minutes=args.minutes,
                               batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                               threads=args.threads, eval_every=args.eval_every)

@@ -9,7 +9,6 @@ import sys
 from seethrough_pgm.cli import CLIError, _checks
 
 #: Largest ``--lr`` accepted (Adam steps beyond this diverge).
-MAX_LR = 10.0
 
 NAME = "train-keypoints"
 HELP = "train the keypoint network on rendered data (resumes from its checkpoint)"
@@ -86,16 +85,7 @@ def run(args: argparse.Namespace) -> int:
     # Every number and output path is checked before the dataset is read.
     if args.epochs is not None:
         _checks.int_in(args.epochs, "--epochs", 1)
-    if args.minutes is not None:
-        _checks.finite(args.minutes, "--minutes", 0, lo_open=True)
-    _checks.int_in(args.batch_size, "--batch-size", 1)
-    _checks.finite(args.lr, "--lr", 0, MAX_LR, lo_open=True)
-    _checks.int_in(args.seed, "--seed", 0, 2**63 - 1)
-    _checks.out_file(args.out, "--out", (".pt",))  # its .json goes beside it
-    if args.checkpoint:
-        _checks.out_file(args.checkpoint, "--checkpoint")
-    if args.cache:
-        _checks.out_folder(args.cache, "--cache")
+    _checks.training_args(args)
     for d in args.data:
         if not Path(d).is_dir():
             raise CLIError(f"--data {d}: no such folder")

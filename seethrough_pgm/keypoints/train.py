@@ -117,6 +117,21 @@ def quality_focal_loss(logits: torch.Tensor, target: torch.Tensor, beta: float =
 
 
 # ------------------------------------------------------------------ augmentation
+def warp_points(points, fx, s, tx, ty, w: int, h: int, flip, perm) -> np.ndarray:
+    """Keypoints ``[B, N, K, 2]`` (pixels) moved as ``affine_grid`` moves the image: scale
+    ``s``, horizontal flip ``fx`` (+-1), shift ``(tx, ty)`` in normalised units; flipped images
+    swap left and right keypoints (``perm``)."""
+    pts = points.astype(np.float64)
+    xn = (2 * pts[..., 0] + 1) / w - 1
+    yn = (2 * pts[..., 1] + 1) / h - 1
+    xo = fx[:, None, None] * s[:, None, None] * (xn - tx[:, None, None])
+    yo = s[:, None, None] * (yn - ty[:, None, None])
+    pts = np.stack([((xo + 1) * w - 1) / 2, ((yo + 1) * h - 1) / 2], -1)
+    if flip.any():
+        pts[flip] = pts[flip][:, :, perm]
+    return pts
+
+
 def _augment(
     imgs_u8: np.ndarray,
     points: np.ndarray,
@@ -150,14 +165,7 @@ def _augment(
     theta[:, 1, 2] = ty
     grid = F.affine_grid(torch.from_numpy(theta), (B, 3, h, w), align_corners=False)
     x = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-    pts = points.astype(np.float64)
-    xn = (2 * pts[..., 0] + 1) / w - 1
-    yn = (2 * pts[..., 1] + 1) / h - 1
-    xo = fx[:, None, None] * s[:, None, None] * (xn - tx[:, None, None])
-    yo = s[:, None, None] * (yn - ty[:, None, None])
-    pts = np.stack([((xo + 1) * w - 1) / 2, ((yo + 1) * h - 1) / 2], -1)
-    if flip.any():
-        pts[flip] = pts[flip][:, :, perm]
+    pts = warp_points(points, fx, s, tx, ty, w, h, flip, perm)
 
     # photometric
     def u(lo, hi, shape=(B, 1, 1, 1)):

@@ -61,6 +61,7 @@ from .train import (
     resume_state,
     save_weights,
     train_val_data,
+    warp_points,
 )
 
 __all__ = ["TrainV2Config", "train_v2", "make_targets_v2", "targets_torch", "gauss_maps_torch",
@@ -207,13 +208,7 @@ def augment_torch(imgs: torch.Tensor, points: np.ndarray, cfg: TrainConfig,
     theta[:, 0, 0], theta[:, 1, 1], theta[:, 0, 2], theta[:, 1, 2] = fx / s, 1 / s, tx, ty
     grid = F.affine_grid(torch.from_numpy(theta).to(dev), (B, 3, h, w), align_corners=False)
     x = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-    pts = points.astype(np.float64)
-    xn, yn = (2 * pts[..., 0] + 1) / w - 1, (2 * pts[..., 1] + 1) / h - 1
-    xo = fx[:, None, None] * s[:, None, None] * (xn - tx[:, None, None])
-    yo = s[:, None, None] * (yn - ty[:, None, None])
-    pts = np.stack([((xo + 1) * w - 1) / 2, ((yo + 1) * h - 1) / 2], -1)
-    if flip.any():
-        pts[flip] = pts[flip][:, :, perm]
+    pts = warp_points(points, fx, s, tx, ty, w, h, flip, perm)
 
     def u(lo, hi, shape=(B, 1, 1, 1)):
         return torch.from_numpy(rng.uniform(lo, hi, shape).astype(np.float32)).to(dev)
