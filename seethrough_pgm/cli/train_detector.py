@@ -8,7 +8,6 @@ import sys
 
 from seethrough_pgm.cli import CLIError, _checks
 
-#: Largest ``--lr`` accepted (Adam steps beyond this diverge).
 #: Most torch threads ``--threads`` accepts.
 MAX_THREADS = 256
 

@@ -8,8 +8,6 @@ import sys
 
 from seethrough_pgm.cli import CLIError, _checks
 
-#: Largest ``--lr`` accepted (Adam steps beyond this diverge).
-
 NAME = "train-keypoints"
 HELP = "train the keypoint network on rendered data (resumes from its checkpoint)"
 
