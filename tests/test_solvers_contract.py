@@ -49,8 +49,10 @@ def test_status_and_stop_reason_vocabulary():
 def test_every_solver_reports_unsatisfiable_hard_constraints_infeasible(name):
     g = _infeasible_pairwise()
     s = solvers.get(name)()
-    if not s.supports(g):
-        pytest.skip(f"{name} does not take binary pairwise graphs")
+    if not s.supports(g):  # a solver that refuses the structure says so, up front
+        with pytest.raises(solvers.UnsupportedGraph):
+            s.solve(g)
+        return
     r = s.solve(g)
     assert r.status == Status.INFEASIBLE and r.bound == math.inf and not np.isfinite(r.energy)
     assert r.stop_reason == StopReason.COMPLETED

@@ -58,7 +58,20 @@ THRESHOLDS = (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6)
 
 
 @dataclass(frozen=True)
-class TrainConfig:
+class AugmentConfig:
+    """Augmentation settings shared by every trainer (``_augment`` reads them): zoom range,
+    horizontal flips, JPEG and blur probabilities, noise, grey images."""
+
+    zoom: tuple[float, float] = (0.8, 1.3)
+    flip: bool = True
+    jpeg_p: float = 0.3
+    blur_p: float = 0.3
+    noise_max: float = 0.04
+    grey_p: float = 0.05
+
+
+@dataclass(frozen=True)
+class TrainConfig(AugmentConfig):
     """Hyper-parameters of a training run (all of them go into the checkpoint)."""
 
     epochs: int | None = None
@@ -71,12 +84,6 @@ class TrainConfig:
     ema: float = 0.998
     seed: int = 0
     threads: int | None = None  # None: measure 1 vs 2
-    zoom: tuple[float, float] = (0.8, 1.3)
-    flip: bool = True
-    jpeg_p: float = 0.3
-    blur_p: float = 0.3
-    noise_max: float = 0.04
-    grey_p: float = 0.05
     val_fraction: float = 0.1
     min_precision: float | None = None  # None: the threshold of best F1 (see choose_threshold)
     nms_radius: float = 8.0  # image pixels at 320 px width

@@ -51,6 +51,7 @@ from .model_v2 import EfficientKeypointConfig, EfficientKeypointNet
 from .train import (
     SCORE_RULE,
     THRESHOLDS,
+    AugmentConfig,
     TrainConfig,
     _augment,
     _dataset_seeds,
@@ -69,7 +70,7 @@ __all__ = ["TrainV2Config", "train_v2", "make_targets_v2", "targets_torch", "gau
 
 
 @dataclass(frozen=True)
-class TrainV2Config:
+class TrainV2Config(AugmentConfig):
     """Hyper-parameters of a v2 run (all recorded in the checkpoint and the weights' JSON)."""
 
     epochs: int | None = None
@@ -96,12 +97,6 @@ class TrainV2Config:
     checkpoint_minutes: float = 3.0
     val_fraction: float = 0.1
     nms_radius: float = 8.0
-    zoom: tuple[float, float] = (0.8, 1.3)
-    flip: bool = True
-    jpeg_p: float = 0.3
-    blur_p: float = 0.3
-    noise_max: float = 0.04
-    grey_p: float = 0.05
     extra: dict = field(default_factory=dict)
 
     def augmentation(self) -> TrainConfig:
