@@ -31,6 +31,8 @@ from .quantize import Quantized, quantize
 from . import bruteforce, cpsat, icm, milp  # noqa: E402,F401  isort: skip
 # round two (QPBO family, message passing, hybrids, adapters); added by the round-two engineer
 from . import adapters, bp, decompose, elimination, hybrid, local_search, qpbo, trws  # noqa: E402,F401  isort: skip
+# round three (issue 19): MPLP over factors of any arity
+from . import mplp  # noqa: E402,F401  isort: skip
 
 __all__ = [
     "OPTIMALITY_ABS_TOL",
