@@ -5,17 +5,24 @@ the camera from known intrinsics and pitch (``Camera.from_intrinsics``; ``--esti
 ``estimate_camera`` instead), the shipped detector, peaks, candidates, inference (rounds of
 MAP + refit) and the outputs (mockup.json, overlay.png, topview.png, mockup.obj). The first
 image is a warm-up and is not counted. The reference run in the same process is the ablated
-pipeline (``--no-pairwise --iterations 1``) on the same images; the table gives the ratio.
+pipeline (``--no-pairwise --iterations 1``) on the same images; the table gives the median and
+the 95th percentile per stage, and the ratio of the medians.
+
+``--data DIR`` times a dataset written by ``seethrough synth`` instead: the ``--n`` images with
+the most chairs (ties by index), with their own cameras (plus one warm-up image not counted).
 
     python benchmarks/pipeline_timing.py --n 6
+    python benchmarks/pipeline_timing.py --data data/test --n 50 --json timing.json
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import time
+import types
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +36,8 @@ def main(argv=None) -> int:
     ap.add_argument("--estimate", action="store_true", help="time estimate_camera as the camera stage")
     ap.add_argument("--solver", default="hybrid", help="the config's default solver")
     ap.add_argument("--weights", help="detector weights (default: the shipped ones)")
+    ap.add_argument("--data", type=Path, help="a dataset folder: time its N images with the most chairs")
+    ap.add_argument("--json", type=Path, help="also write the per-image timings here")
     ap.add_argument("--simulated-maps", action="store_true",
                     help="time the network's forward pass as 'detect' but feed the later stages "
                          "the SIMULATED detector's maps of the same image (realistic candidate "
@@ -45,7 +54,19 @@ def main(argv=None) -> int:
     from seethrough_pgm.pipeline import SeeThrough
     from seethrough_pgm.synth.render import sample_image
 
-    images = [sample_image(args.seed + i) for i in range(args.n + 1)]
+    if args.data is not None:
+        from seethrough_pgm.synth.dataset import SynthDataset
+
+        ds = SynthDataset(args.data)
+        anns = [ds.annotation(i) for i in range(len(ds))]
+        chairs = [sum(o.cls == "chair" for o in a.scene.objects) for a in anns]
+        order = sorted(range(len(ds)), key=lambda i: (-chairs[i], i))[: args.n]
+        # the warm-up is the image with the fewest chairs, so it does not cost a slot
+        warm = min(range(len(ds)), key=lambda i: (chairs[i], i))
+        images = [types.SimpleNamespace(image=ds.image(i), annotation=anns[i], index=i)
+                  for i in [warm, *order]]
+    else:
+        images = [sample_image(args.seed + i) for i in range(args.n + 1)]
     chair = ObjectClass.load("chair")
     from seethrough_pgm.keypoints import KeypointDetector
 
@@ -58,7 +79,7 @@ def main(argv=None) -> int:
         "reference (no pairwise, 1 round)": SeeThrough(
             [chair], detector=det, config=InferenceConfig(solver=args.solver, pairwise=False, iterations=1)),
     }
-    table = {}
+    table, p95, per_image = {}, {}, {}
     for name, st in runs.items():
         rows = []
         for k, r in enumerate(images):
@@ -91,18 +112,26 @@ def main(argv=None) -> int:
             tm["total"] = sum(tm.values())
             if k > 0:
                 rows.append(tm)
+        per_image[name] = rows
         table[name] = {key: float(np.median([r[key] for r in rows])) for key in rows[0]}
+        p95[name] = {key: float(np.percentile([r[key] for r in rows], 95)) for key in rows[0]}
     stages = list(next(iter(table.values())))
-    print(f"# seethrough run, 320x240, median over {args.n} images (seed {args.seed}), "
-          f"{args.threads} torch thread(s), solver {args.solver}"
+    source = (f"the {args.n} images of {args.data} with the most chairs" if args.data is not None
+              else f"{args.n} images (seed {args.seed})")
+    print(f"# seethrough run, 320x240, {source}, {args.threads} torch thread(s), solver {args.solver}"
           + (", later stages on SIMULATED maps" if args.simulated_maps else ""))
-    print("| stage | " + " | ".join(table) + " | ratio |")
-    print("|---|" + "---|" * (len(table) + 1))
+    print("| stage | " + " | ".join(f"{n} median | {n} p95" for n in table) + " | ratio (median) |")
+    print("|---|" + "---|" * (2 * len(table) + 1))
     full, ref = table["full"], table["reference (no pairwise, 1 round)"]
     for s in stages:
-        print(f"| {s} | " + " | ".join(f"{table[n][s]:.3f} s" for n in table)
+        print(f"| {s} | " + " | ".join(f"{table[n][s]:.3f} s | {p95[n][s]:.3f} s" for n in table)
               + f" | {full[s] / max(ref[s], 1e-9):.2f} |")
-    print(f"\nfull pipeline: {full['total']:.2f} s per image = {full['total'] / 2.0:.2f} x the 2 s goal")
+    print(f"\nfull pipeline: median {full['total']:.2f} s, p95 {p95['full']['total']:.2f} s per image")
+    if args.json is not None:
+        args.json.write_text(json.dumps({
+            "source": source, "solver": args.solver, "threads": args.threads,
+            "images": [getattr(r, "index", None) for r in images[1:]],
+            "median": table, "p95": p95, "per_image": per_image}, indent=1))
     return 0
 
 
