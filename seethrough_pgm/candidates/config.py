@@ -1,0 +1,227 @@
+"""Hyper-parameters of candidate generation (:class:`CandidateConfig`)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+__all__ = ["CandidateConfig"]
+
+
+@dataclass(frozen=True)
+class CandidateConfig:
+    """Hyper-parameters of candidate generation (defaults are the shipped pipeline's).
+
+    Attributes
+    ----------
+    alpha1, alpha2 : float
+        Weights of ``(s - 1)^2`` and ``|p|^2`` (paper: 1 and 1).
+    n_starts : int
+        Azimuth starts per pair (evenly spaced over 360 degrees).
+    init_iters, refine_iters : int
+        Levenberg-Marquardt iterations of the pair fit and of each refinement level.
+    max_init_rms : float
+        A pair minimum is kept only if the RMS of its two keypoints' residuals is below this
+        (fraction of the image width).
+    scale_range : (float, float)
+        Minima with a scale outside this range are dropped (not clamped).
+    distinct_m, distinct_deg : float
+        Two minima of the same pair are the same if closer than both.
+    blur : tuple of float
+        Refinement levels: Gaussian blur sigma of the maps in map pixels (0 = raw maps).
+    tau_u : float or None
+        Keep candidates with ``L < tau_u``; ``None`` means ``K - 1.5`` (at least about two
+        keypoints' worth of agreement beyond a bare pair's).
+    merge_m, merge_deg : float
+        Near-duplicates (closer than both) are merged, keeping the lower ``L``.
+    max_candidates : int
+        Cap per image and class (default 150; which ones: ``cap_explain_px`` and ``cap_rule``).
+    max_peaks : int
+        At most this many peaks per channel enter the pairs (the strongest).
+    chunk : int
+        Problems per batched solve (memory bound).
+    refine_max_step : (float, float, float, float)
+        Largest refinement step per iteration: translation (m), azimuth (degrees), scale,
+        shape (standard deviations). Keeps the refinement local: maps are flat away from
+        peaks, and unbounded Gauss-Newton steps jump onto neighbouring objects' keypoints.
+    refine_radius : (float, float) or None
+        The refinement is local: x and z stay within this many metres, theta within this many
+        degrees of the pair fit (box-constrained LM). In dense rows of chairs the paper's L has
+        better minima on "phantom" chairs assembled from neighbours' keypoints, and an unbounded
+        refinement can walk there. ``None`` (default, the paper's): unbounded; on the synthetic
+        test split a (0.25 m, 20 deg) box did not raise recall.
+    pair_gate_m : float or None
+        Skip a pair before solving when the floor distance between its two keypoints' rays
+        (each met at its template height) exceeds the largest distance between those two
+        keypoints in the model database by more than this (metres); ``None`` fits every pair,
+        as the paper does. A speed gate: it only drops pairs two keypoints of one object cannot
+        form (the slack covers height and scale errors of the ray intersection).
+    depth_scales : tuple of float
+        Depth hypotheses for pairs of *raised* keypoints (both template heights above
+        ``floor_height_m``): two points at similar heights fix the depth only through the
+        object's height, and the regulariser keeps the mean one. Every kept minimum of such a
+        pair is re-solved with its scale locked at each factor times the free fit's (and the
+        floor position started along the camera ray at the matching depth); the refinement
+        keeps those scales locked, so each stays a distinct hypothesis along the ambiguity.
+        ``()`` (the paper's): none; default 0.75-1.3 (procedural and real chairs' back heights
+        differ from the template's by up to about +-30%). Pairs with a floor-contact keypoint
+        (leg bottoms) need none: the ground plane pins their depth.
+    depth_step_m : float or None
+        Densify the depth hypotheses within the range of ``depth_scales`` so that neighbouring
+        ones lie at most this far apart on the floor (default 0.12 m, under the 0.15 m a
+        candidate may be off): a 5% scale step moves a chair's back top 0.25 m at 4 m but its
+        seat 0.08 m. ``None``: ``depth_scales`` only.
+    depth_max_hypotheses : int
+        At most about this many depth hypotheses per pair minimum.
+    vertical_pair_m : float or None
+        Pairs whose two template keypoints are closer than this horizontally (one above the
+        other: a seat corner and the leg below it) leave the azimuth free, so they start from
+        ``vertical_starts`` azimuths instead of ``n_starts`` (default 0.1 m; ``None``: off).
+    vertical_starts : int
+        Azimuth starts of those pairs (rounded up to a multiple of ``n_starts``; 24: 15 degrees apart).
+    keep_unrefined : bool
+        Let the unrefined pair fits (their ``L`` evaluated on the maps) compete with the refined
+        ones in the filter, merge and cap.
+    floor_height_m : float
+        Keypoints whose template height is at most this (metres) touch the floor.
+    cap_explain_px : float or None
+        How the cap chooses. ``None`` (the paper's): the lowest ``L``. A radius in image
+        pixels (default 6, for the 320x240 synthetic images and maps of sigma 3-4 px):
+        a candidate's *matched peaks* are the peaks within this radius of its projected
+        keypoints (same type); candidates whose matched peaks are a strict subset of a
+        better candidate's (shifted copies of a well-seen object, explaining nothing new)
+        are ranked after all others, then the cap is filled by ``L``. Without it, objects
+        showing few keypoints (high ``L``: few maps agree) lose every slot in crowded images.
+    azimuth_offsets_deg : tuple of float
+        Opt-in azimuth hypotheses (default ``()``: off) for pairs of raised keypoints at
+        near-equal template heights (both above ``floor_height_m``, heights within
+        ``azimuth_equal_height_m``: the two back-top or the two front seat corners). With the
+        width free, such a pair's azimuth trades against the object's width (foreshortening),
+        and ``alpha_2 |p|^2`` pulls the width to the mean, so the fitted azimuth can be off by
+        tens of degrees. For two points at one height the rays fix the azimuth whatever the
+        height (scaling about the camera keeps the segment's direction): every kept minimum
+        and depth hypothesis of such a pair is re-solved with its azimuth locked at that
+        geometric azimuth plus each offset (degrees; ``(0,)``: the geometric one only), started
+        with both keypoints on their rays at the hypothesis's height and only the shape free
+        in the pair fit; the refinement frees the translation and keeps the azimuth (and a
+        depth hypothesis's scale) locked. Recall-oriented, more candidates and time: part of
+        :meth:`high_recall` (recall 0.958 at a cap of 600, docs/candidates.md).
+    azimuth_equal_height_m : float
+        Template height difference (metres) below which a raised pair gets azimuth hypotheses.
+    cap_rule : {"coverage", "explain"}
+        With ``cap_explain_px``: ``"explain"`` ranks explained-away candidates last (above);
+        ``"coverage"`` (default) ranks each candidate by its best rank among the candidates
+        matching one of its peaks (0: the lowest-``L`` explanation of some peak), then by ``L``,
+        so every peak gets its best few explanations before any peak gets many. A chair seen by
+        two keypoints whose peaks a phantom (those two plus a neighbour's) explains better is
+        ranked last by ``"explain"``; ``"coverage"`` keeps it once its peaks' ranks come up.
+    threads : int
+        torch threads during the solves (restored afterwards). The batches are many tiny
+        systems: on a shared 2-core machine one thread was measured 16x faster than two.
+    """
+
+    alpha1: float = 1.0
+    alpha2: float = 1.0
+    n_starts: int = 8
+    init_iters: int = 30
+    refine_iters: int = 15
+    max_init_rms: float = 0.03
+    scale_range: tuple[float, float] = (0.5, 2.0)
+    distinct_m: float = 0.10
+    distinct_deg: float = 10.0
+    blur: tuple[float, ...] = (1.0, 0.0)
+    tau_u: float | None = None
+    merge_m: float = 0.10
+    merge_deg: float = 15.0
+    max_candidates: int = 150
+    max_peaks: int = 40
+    chunk: int = 40000
+    threads: int = 1
+    pair_gate_m: float | None = 0.75
+    refine_max_step: tuple[float, float, float, float] = (0.05, 5.0, 0.05, 0.25)
+    refine_radius: tuple[float, float] | None = None
+    depth_scales: tuple[float, ...] = (0.75, 0.85, 0.9, 0.95, 1.05, 1.1, 1.15, 1.3)
+    floor_height_m: float = 0.1
+    cap_explain_px: float | None = 6.0
+    depth_step_m: float | None = 0.12
+    depth_max_hypotheses: int = 24
+    vertical_pair_m: float | None = 0.1
+    vertical_starts: int = 24
+    keep_unrefined: bool = False
+    cap_rule: str = "coverage"
+    azimuth_offsets_deg: tuple[float, ...] = ()
+    azimuth_equal_height_m: float = 0.05
+
+    def __post_init__(self) -> None:
+        for f in ("alpha1", "alpha2", "max_init_rms", "distinct_m", "distinct_deg", "merge_m", "merge_deg"):
+            v = getattr(self, f)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"CandidateConfig.{f} must be finite and >= 0, got {v}")
+        for f in ("n_starts", "max_candidates", "max_peaks", "chunk"):
+            if int(getattr(self, f)) < 1:
+                raise ValueError(f"CandidateConfig.{f} must be >= 1, got {getattr(self, f)}")
+        lo, hi = self.scale_range
+        if not 0 < lo < hi:
+            raise ValueError(f"CandidateConfig.scale_range must be 0 < lo < hi, got {self.scale_range}")
+        if self.cap_explain_px is not None and not (math.isfinite(self.cap_explain_px) and self.cap_explain_px > 0):
+            raise ValueError(f"CandidateConfig.cap_explain_px must be finite and > 0 or None, got {self.cap_explain_px}")
+        if self.cap_rule not in ("explain", "coverage"):
+            raise ValueError(f"CandidateConfig.cap_rule must be 'explain' or 'coverage', got {self.cap_rule!r}")
+        for f in ("depth_step_m", "vertical_pair_m"):
+            v = getattr(self, f)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ValueError(f"CandidateConfig.{f} must be finite and > 0 or None, got {v}")
+        for f in ("depth_max_hypotheses", "vertical_starts"):
+            if int(getattr(self, f)) < 1:
+                raise ValueError(f"CandidateConfig.{f} must be >= 1, got {getattr(self, f)}")
+        for f in self.azimuth_offsets_deg:
+            if not math.isfinite(f):
+                raise ValueError(f"CandidateConfig.azimuth_offsets_deg must be finite, got {self.azimuth_offsets_deg}")
+        if not (math.isfinite(self.azimuth_equal_height_m) and self.azimuth_equal_height_m >= 0):
+            raise ValueError(f"CandidateConfig.azimuth_equal_height_m must be finite and >= 0, got {self.azimuth_equal_height_m}")
+        for f in self.depth_scales:
+            if not (math.isfinite(f) and f > 0):
+                raise ValueError(f"CandidateConfig.depth_scales must be finite and > 0, got {self.depth_scales}")
+
+    def tau(self, n_keypoints: int) -> float:
+        """The ``tau_u`` in force for a class of ``n_keypoints``."""
+        return float(self.tau_u) if self.tau_u is not None else n_keypoints - 1.5
+
+    @classmethod
+    def high_recall(cls, **changes: Any) -> CandidateConfig:
+        """The recall-oriented setting: azimuth hypotheses (``azimuth_offsets_deg=(0,)``),
+        ``tau_u=7.5``, ``keep_unrefined=True`` and a cap of 600 per image (``changes``
+        override any field).
+
+        With noise-free ground-truth visible keypoints of the synthetic test split it reaches
+        candidate recall 0.958 (0.15 m, 15 degrees; 268 candidates per image on average) where
+        the defaults reach 0.879 (90 per image), at 1.15x their time. The pipeline keeps the
+        defaults: with the shipped keypoint network's maps these extra candidates cost
+        precision (docs/candidates.md).
+        """
+        kw = {"azimuth_offsets_deg": (0.0,), "tau_u": 7.5, "keep_unrefined": True, "max_candidates": 600}
+        kw.update(changes)
+        return cls(**kw)
+
+    #: Depth hypotheses of :meth:`all_sizes`: 0.6-1.45 of the free fit's scale (the defaults:
+    #: 0.75-1.3), densified by ``depth_step_m`` as usual.
+    ALL_SIZES_DEPTH_SCALES: ClassVar[tuple[float, ...]] = (0.6, 0.7, 0.8, 0.9, 1.1, 1.2, 1.3, 1.45)
+
+    @classmethod
+    def all_sizes(cls, **changes: Any) -> CandidateConfig:
+        """Chairs of every size (about 0.7x-1.3x the procedural ones: children's chairs and
+        stools to lounge chairs): a weak scale regulariser (``alpha1=0.1`` instead of 1) and
+        depth hypotheses over 0.6-1.45 (:attr:`ALL_SIZES_DEPTH_SCALES`); ``changes`` override
+        any field. Opt-in; the defaults are unchanged.
+
+        Why: the pair fit's image residual is tiny in its units (pixels / width, squared: a
+        3 px miss costs 1e-4), so ``alpha1 (s - 1)^2`` (0.09 at s = 0.7) decides the scale of a
+        two-keypoint fit, which lands near 1 and misses the chair, or is dropped by
+        ``max_init_rms``; raised pairs then look for it along depth hypotheses that reach only
+        0.75x the (biased) free fit. ``benchmarks/chair_scale.py`` measures it
+        (docs/candidates.md, "Chairs of every size").
+        """
+        kw: dict[str, Any] = {"alpha1": 0.1, "depth_scales": cls.ALL_SIZES_DEPTH_SCALES}
+        kw.update(changes)
+        return cls(**kw)
