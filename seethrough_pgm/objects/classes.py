@@ -1,12 +1,14 @@
 """Object classes: everything class-specific, as data.
 
 An :class:`ObjectClass` bundles a class's name, its keypoint names (with left/right
-symmetry derived from ``_left`` / ``_right`` suffixes), its model database (3D keypoints in
-the object frame, metres), the fitted :class:`~seethrough_pgm.template.DeformableTemplate`,
-the detector channels it reads, and its pair priors keyed by the other class's name. Candidate
-generation and the prior code read only these fields, so a new class is a new
-``ObjectClass``, not new code: :func:`chair_class` and :func:`table_class` both go through
-:meth:`ObjectClass.from_models` / :meth:`ObjectClass.load`.
+symmetry derived from ``_left`` / ``_right`` suffixes), its rotational symmetry about the
+vertical, its model database (3D keypoints in the object frame, metres), the fitted
+:class:`~seethrough_pgm.objects.template.DeformableTemplate`, the detector channels it reads,
+and its pair priors keyed by the other class's name. Candidate generation and the prior code
+read only these fields, so a new class is a new ``ObjectClass``, not new code:
+:func:`chair_class` and :func:`table_class` both go through :meth:`ObjectClass.from_models` /
+:meth:`ObjectClass.load`, with what differs between them (keypoints, the variance the template
+keeps, symmetry, default database size, KeypointNet models) one row of data each.
 
 Shipped artefacts (``seethrough_pgm/data/``): ``templates/<name>.json`` (the template, its
 database inside) and ``priors/<a>-<b>.json`` (pair priors).
@@ -51,9 +53,34 @@ __all__ = [
 CHAIR_KEYPOINTS: tuple[str, ...] = tuple(n for n in STANDARD_CHAIR_KEYPOINTS if not n.startswith("seat_rear"))
 #: The table class's 8 keypoints.
 TABLE_KEYPOINTS: tuple[str, ...] = _TABLE_KEYPOINTS
-#: Rotational symmetry about the vertical per class: how many equally spaced azimuths look
-#: alike (a chair none; a rectangular table two-fold; the evaluation makes a square one four-fold).
-AZIMUTH_SYMMETRY: dict[str, int] = {"chair": 1, "table": 2}
+
+
+@dataclass(frozen=True)
+class _Shipped:
+    """What the builders know of a shipped class, as data (a new class adds a row, no branch)."""
+
+    keypoints: tuple[str, ...]  # the class's keypoints, in template order
+    variance: float  # variance its shipped template keeps
+    azimuth_symmetry: int  # order of its rotational symmetry about the vertical
+    n_models: int  # procedural models its template is fitted on by default
+    keypointnet: bool = False  # KeypointNet has models of it (``source="keypointnet"``)
+
+
+#: The shipped classes. The chair's template keeps 97% of the variance, above the paper's 85%
+#: floor: 85% reconstructs KeypointNet's real test chairs to 5.9 cm (even a template fitted on
+#: real chairs gets 6.9 cm at 85%), 97% to 2.2 cm, at the same candidate recall
+#: (docs/candidates.md). A chair has no rotational symmetry; a rectangular table is two-fold
+#: (the evaluation makes a square one four-fold).
+_SHIPPED: dict[str, _Shipped] = {
+    "chair": _Shipped(CHAIR_KEYPOINTS, 0.97, 1, 400, keypointnet=True),
+    "table": _Shipped(TABLE_KEYPOINTS, 0.85, 2, 200),
+}
+#: Rotational symmetry about the vertical of each shipped class: how many equally spaced
+#: azimuths look alike (the default of :attr:`ObjectClass.azimuth_symmetry` for a class of that
+#: name; ``evaluation.measures`` reads it for ground-truth objects by class name).
+AZIMUTH_SYMMETRY: dict[str, int] = {n: c.azimuth_symmetry for n, c in _SHIPPED.items()}
+#: Variance kept by each shipped template (``seethrough fit-template`` uses these by default).
+TEMPLATE_VARIANCE: dict[str, float] = {n: c.variance for n, c in _SHIPPED.items()}
 
 
 def symmetry_pairs(names: Sequence[str]) -> tuple[tuple[int, int], ...]:
@@ -114,6 +141,10 @@ class ObjectClass:
     meshes : tuple
         Optional per-model meshes (``(vertices, faces)`` or ``trimesh.Trimesh``), aligned with
         ``models``; empty when the class has none.
+    azimuth_symmetry : int
+        Order of the class's rotational symmetry about the vertical: how many equally spaced
+        azimuths look alike (1: none, a chair; 2: a rectangular table). Not given (``None``):
+        the shipped class's of that name (:data:`AZIMUTH_SYMMETRY`), else 1.
     """
 
     name: str
@@ -125,6 +156,7 @@ class ObjectClass:
     symmetry: tuple[tuple[int, int], ...] = ()
     pair_priors: Mapping[str, Any] = field(default_factory=dict)
     meshes: tuple = ()
+    azimuth_symmetry: int | None = None
 
     def __post_init__(self) -> None:
         names = tuple(str(n) for n in self.keypoint_names)
@@ -156,6 +188,10 @@ class ObjectClass:
         if self.meshes and len(self.meshes) != len(m):
             raise ValueError(f"{self.name}: {len(self.meshes)} meshes for {len(m)} models")
         object.__setattr__(self, "meshes", tuple(self.meshes))
+        k = AZIMUTH_SYMMETRY.get(self.name, 1) if self.azimuth_symmetry is None else self.azimuth_symmetry
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+            raise ValueError(f"{self.name}: azimuth_symmetry must be an integer >= 1, got {k!r}")
+        object.__setattr__(self, "azimuth_symmetry", int(k))
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -170,6 +206,7 @@ class ObjectClass:
         channels: Sequence[str] = (),
         pair_priors: Mapping[str, Any] | None = None,
         meshes: Sequence = (),
+        azimuth_symmetry: int | None = None,
     ) -> ObjectClass:
         """Define a class from its keypoints and model database, fitting its template.
 
@@ -194,6 +231,7 @@ class ObjectClass:
             channels=tuple(channels),
             pair_priors=dict(pair_priors or {}),
             meshes=tuple(meshes),
+            azimuth_symmetry=azimuth_symmetry,
         )
 
     @classmethod
@@ -204,6 +242,7 @@ class ObjectClass:
         *,
         channels: Sequence[str] = (),
         pair_priors: Mapping[str, Any] | None = None,
+        azimuth_symmetry: int | None = None,
     ) -> ObjectClass:
         """A class whose model database is the template's own database."""
         if not template.keypoint_names:
@@ -216,10 +255,12 @@ class ObjectClass:
             template=template,
             channels=tuple(channels),
             pair_priors=dict(pair_priors or {}),
+            azimuth_symmetry=azimuth_symmetry,
         )
 
     @classmethod
-    def load(cls, name: str, *, priors: bool = True, template: str | Path | None = None) -> ObjectClass:
+    def load(cls, name: str, *, priors: bool = True, template: str | Path | None = None,
+             azimuth_symmetry: int | None = None) -> ObjectClass:
         """The shipped class ``name``: its template (and database) and its shipped pair priors."""
         path = Path(template) if template is not None else template_path(name)
         if not path.is_file():
@@ -228,7 +269,7 @@ class ObjectClass:
                 f"make one with `seethrough fit-template --cls {name}`"
             )
         tpl = DeformableTemplate.load(path)
-        obj = cls.from_template(tpl, name)
+        obj = cls.from_template(tpl, name, azimuth_symmetry=azimuth_symmetry)
         if priors:
             found = {}
             for f in sorted((DATA_DIR / "priors").glob(f"{name}-*.json")):
@@ -240,11 +281,6 @@ class ObjectClass:
         return obj
 
     # ------------------------------------------------------------------ derived
-    @property
-    def azimuth_symmetry(self) -> int:
-        """Order of the class's rotational symmetry about the vertical (:data:`AZIMUTH_SYMMETRY`)."""
-        return AZIMUTH_SYMMETRY.get(self.name, 1)
-
     @property
     def n_keypoints(self) -> int:
         """Number of keypoints ``K``."""
@@ -284,7 +320,7 @@ class ObjectClass:
     def nearest_model(self, p: np.ndarray) -> tuple[np.ndarray, tuple[str, ...]]:
         """The database model nearest to each deformed template in PCA space ("Selecting a 3D
         mesh"): indices ``[...]`` into ``models`` and their ids (procedural ids regenerate the
-        mesh with ``seethrough_pgm.synth.models.model_from_id``)."""
+        mesh with ``seethrough_pgm.objects.models.model_from_id``)."""
         idx, _ = self.template.nearest(np.asarray(p, dtype=np.float64)[..., : self.n_shape])
         flat = np.atleast_1d(idx).ravel()
         return idx, tuple(self.template.database_ids_[i] for i in flat)
@@ -313,46 +349,43 @@ class ObjectClass:
 
 # ---------------------------------------------------------------------- built-in classes
 def procedural_models(cls: str, n: int, seed: int = 0) -> tuple[np.ndarray, tuple[str, ...], tuple]:
-    """Keypoints ``[n, K, 3]``, ids and meshes of ``n`` procedural models (``seethrough_pgm.synth``).
+    """Keypoints ``[n, K, 3]``, ids and meshes of ``n`` procedural models (:mod:`~seethrough_pgm.objects.models`).
 
     Meshes are ``(vertices, faces)`` pairs. The class's keypoints are :data:`CHAIR_KEYPOINTS`
     or :data:`TABLE_KEYPOINTS`.
     """
-    names = {"chair": CHAIR_KEYPOINTS, "table": TABLE_KEYPOINTS}.get(cls)
-    if names is None:
-        raise ValueError(f"no procedural keypoint models for class {cls!r}; use 'chair' or 'table'")
+    if cls not in _SHIPPED:
+        raise ValueError(f"no procedural keypoint models for class {cls!r}; use "
+                         + " or ".join(repr(n) for n in _SHIPPED))
+    names = _SHIPPED[cls].keypoints
     models = model_database(cls, n, seed=seed)
     kp = np.stack([m.keypoints_of(names) for m in models])
     return kp, tuple(m.model_id for m in models), tuple((m.vertices, m.faces) for m in models)
 
 
-#: Variance kept by each shipped template (``seethrough fit-template`` uses these by default).
-#: The chair keeps 97%, above the paper's 85% floor: 85% reconstructs KeypointNet's real test
-#: chairs to 5.9 cm (even a template fitted on real chairs gets 6.9 cm at 85%), 97% to 2.2 cm,
-#: at the same candidate recall (docs/candidates.md).
-TEMPLATE_VARIANCE: dict[str, float] = {"chair": 0.97, "table": 0.85}
-
-
 def _build(name: str, source: str | DeformableTemplate, priors: bool, n: int, seed: int,
            variance: float | None = None, with_meshes: bool = False) -> ObjectClass:
+    spec = _SHIPPED[name]
+    sym = spec.azimuth_symmetry
     if isinstance(source, DeformableTemplate):
-        return ObjectClass.from_template(source, name)
+        return ObjectClass.from_template(source, name, azimuth_symmetry=sym)
     if source == "shipped":
-        return ObjectClass.load(name, priors=priors)
-    var = TEMPLATE_VARIANCE[name] if variance is None else variance
+        return ObjectClass.load(name, priors=priors, azimuth_symmetry=sym)
+    var = spec.variance if variance is None else variance
     if source == "procedural":
         kp, ids, meshes = procedural_models(name, n, seed)
-        names = CHAIR_KEYPOINTS if name == "chair" else TABLE_KEYPOINTS
-        return ObjectClass.from_models(name, names, kp, ids, variance=var, meshes=meshes if with_meshes else ())
+        return ObjectClass.from_models(name, spec.keypoints, kp, ids, variance=var,
+                                       meshes=meshes if with_meshes else (), azimuth_symmetry=sym)
     if source == "keypointnet":
-        if name != "chair":
+        if not spec.keypointnet:
             raise ValueError(f"KeypointNet has no {name!r} models here, only chairs")
-        kp, ids = load_keypointnet_chairs(split="train", keypoint_names=CHAIR_KEYPOINTS)
-        return ObjectClass.from_models(name, CHAIR_KEYPOINTS, kp, ids, variance=var)
+        kp, ids = load_keypointnet_chairs(split="train", keypoint_names=spec.keypoints)
+        return ObjectClass.from_models(name, spec.keypoints, kp, ids, variance=var, azimuth_symmetry=sym)
     raise ValueError(f"unknown template source {source!r}; use 'shipped', 'procedural' or 'keypointnet'")
 
 
-def chair_class(source: str | DeformableTemplate = "shipped", *, priors: bool = True, n: int = 400, seed: int = 0,
+def chair_class(source: str | DeformableTemplate = "shipped", *, priors: bool = True,
+                n: int = _SHIPPED["chair"].n_models, seed: int = 0,
                 variance: float | None = None) -> ObjectClass:
     """The chair class (8 keypoints, :data:`CHAIR_KEYPOINTS`).
 
@@ -371,7 +404,8 @@ def chair_class(source: str | DeformableTemplate = "shipped", *, priors: bool = 
     return _build("chair", source, priors, n, seed, variance)
 
 
-def table_class(source: str | DeformableTemplate = "shipped", *, priors: bool = True, n: int = 200, seed: int = 0,
+def table_class(source: str | DeformableTemplate = "shipped", *, priors: bool = True,
+                n: int = _SHIPPED["table"].n_models, seed: int = 0,
                 variance: float | None = None) -> ObjectClass:
     """The table class (8 keypoints, :data:`TABLE_KEYPOINTS`); same code path as :func:`chair_class`
     (``variance`` default ``TEMPLATE_VARIANCE["table"]``, 0.85)."""
