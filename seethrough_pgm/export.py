@@ -1,7 +1,7 @@
 """The mockup as one 3D mesh (paper: "Selecting a 3D mesh").
 
 Each object's nearest database model (``model_id``) is rebuilt with
-``seethrough_pgm.synth.models.model_from_id``, deformed so that its keypoints follow the fitted
+``seethrough_pgm.objects.models.model_from_id``, deformed so that its keypoints follow the fitted
 template's (a per-axis scale and offset fitted by least squares from the model's keypoints to
 the object's fitted keypoints in the object frame, so no shear), and placed with the object's
 pose. Objects whose model cannot be rebuilt (e.g. a ShapeNet id) become their 3D box. All parts
@@ -10,9 +10,15 @@ are concatenated into one ``trimesh.Trimesh`` and written as OBJ or GLB (by suff
 
 from __future__ import annotations
 
+import json
+import struct
 from pathlib import Path
 
 import numpy as np
+
+from seethrough_pgm.objects.models import model_from_id
+from seethrough_pgm.world.boxes import box_corners_3d
+from seethrough_pgm.world.geometry import object_to_world, world_to_object
 
 __all__ = ["deform_to_keypoints", "mockup_mesh", "export_mesh"]
 
@@ -37,8 +43,6 @@ def deform_to_keypoints(vertices: np.ndarray, model_kp: np.ndarray, target_kp: n
 def _box_mesh(box: np.ndarray):
     import trimesh
 
-    from seethrough_pgm.visualize import box_corners_3d
-
     c = box_corners_3d(box[None])[0]
     faces = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
                       [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]])
@@ -49,14 +53,10 @@ def mockup_mesh(mockup, keypoint_names: dict | None = None):
     """One ``trimesh.Trimesh`` of the whole mockup (empty mesh for an empty mockup)."""
     import trimesh
 
-    from seethrough_pgm.geometry import object_to_world, world_to_object
-
     parts = []
     for o in mockup.objects:
         mesh = None
         try:
-            from seethrough_pgm.synth.models import model_from_id
-
             m = model_from_id(o.model_id)
         except Exception:  # noqa: BLE001 - any id the generator cannot rebuild becomes a box
             m = None
@@ -98,9 +98,6 @@ def export_mesh(mockup, path: str | Path, keypoint_names: dict | None = None) ->
 
 def _empty_glb() -> bytes:
     """A valid glTF 2.0 binary with one empty scene (trimesh refuses to export nothing)."""
-    import json
-    import struct
-
     js = json.dumps({"asset": {"version": "2.0", "generator": "seethrough-pgm"},
                      "scenes": [{"nodes": []}], "scene": 0}).encode()
     js += b" " * (-len(js) % 4)

@@ -5,7 +5,7 @@ small, or declare more pixels than :data:`MAX_IMAGE_PIXELS` (decompression bombs
 :func:`read_image` decoder reduces a photo whose long side exceeds ``max_side`` while
 decoding (JPEG's DCT scaling through ``Image.draft``, then an antialiased resize), so a
 50 Mpx photo never exists at full size in memory. The reduced image spans exactly the
-original's extent, so :meth:`seethrough_pgm.camera.Camera.resized` maps cameras between the
+original's extent, so :meth:`seethrough_pgm.world.camera.Camera.resized` maps cameras between the
 two.
 
 All failures are ``ValueError`` (:class:`ImageError`) with one line naming the file.
@@ -18,6 +18,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from PIL import Image, UnidentifiedImageError
 
 __all__ = [
     "ImageError",
@@ -53,8 +54,6 @@ class ImageError(ValueError):
 
 def _open(p: Path):
     """``Image.open`` with PIL's own bomb check folded into ours (it raises at 2x its cap)."""
-    from PIL import Image, UnidentifiedImageError
-
     if p.is_dir():
         raise ImageError(f"{p}: is a folder, not an image file")
     if not p.is_file():
@@ -146,8 +145,6 @@ def read_image(path: str | Path, max_side: int | None = None,
     ImageError
         As :func:`image_size`, and for files that fail to decode (truncated, corrupt).
     """
-    from PIL import Image
-
     p = Path(path)
     im = _open(p)
     try:
