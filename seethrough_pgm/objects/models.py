@@ -143,21 +143,26 @@ class ObjectModel:
 
 
 # ---------------------------------------------------------------- public API
+def _chair(rng: np.random.Generator, style: str):
+    params = _sample_proportions(rng)
+    m, kp = _CHAIR_BUILDERS[style](rng, params, style)
+    return m, kp, params
+
+
+#: Mesh builder of each class: ``(rng, style) -> (mesh, keypoints by name, params)``.
+_BUILDERS = {
+    "chair": _chair,
+    "table": _table,
+    "sofa": _sofa,
+    "plant": _plant,
+    "partition": _partition,
+    "clutter": build_clutter,
+}
+
+
 def _build(cls: str, style: str, seed: int) -> ObjectModel:
     rng = np.random.default_rng([seed, CLASSES.index(cls), STYLES[cls].index(style)])
-    if cls == "chair":
-        params = _sample_proportions(rng)
-        m, kp = _CHAIR_BUILDERS[style](rng, params, style)
-    elif cls == "table":
-        m, kp, params = _table(rng, style)
-    elif cls == "sofa":
-        m, kp, params = _sofa(rng, style)
-    elif cls == "plant":
-        m, kp, params = _plant(rng, style)
-    elif cls == "clutter":
-        m, kp, params = build_clutter(rng, style)
-    else:
-        m, kp, params = _partition(rng, style)
+    m, kp, params = _BUILDERS[cls](rng, style)
     V, F, P, prim = m.build()
     # Slanted legs' bottom rings dip a few mm below the floor: cut them at the floor.
     V[:, 1] = np.maximum(V[:, 1], 0.0)
