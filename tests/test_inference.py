@@ -8,6 +8,7 @@ import pytest
 from seethrough_pgm.camera import Camera
 from seethrough_pgm.config import InferenceConfig
 from seethrough_pgm.geometry import object_to_world
+from seethrough_pgm.candidates import Candidates
 from seethrough_pgm.inference import (
     CandidateBlock,
     build_graph,
@@ -161,23 +162,6 @@ def test_second_round_context_unary():
     assert len(one.selected[0]) == 1 and len(one.stats) == 1
 
 
-class Rows:
-    """A stand-in for ``candidates.Candidates``: ``select`` and ``concatenate``."""
-
-    def __init__(self, ids):
-        self.ids = np.asarray(ids)
-
-    def __len__(self):
-        return len(self.ids)
-
-    def select(self, idx):
-        return Rows(self.ids[idx])
-
-    @staticmethod
-    def concatenate(items):
-        return Rows(np.concatenate([r.ids for r in items]))
-
-
 def test_refit_is_called_with_fixed_objects():
     cands, hm = _weak_scene()
     prior = {("chair", "chair"): GaussPrior(scale=0.5, sd=0.3, d0=1.2)}
@@ -185,13 +169,10 @@ def test_refit_is_called_with_fixed_objects():
 
     def refit(block, fixed):
         calls.append((len(block), [len(f) for f in fixed]))
-        # the candidate stage's own records travel with the blocks (refit needs them)
-        assert isinstance(block.source, Rows) and len(block.source) == len(block)
-        assert all(isinstance(f.source, Rows) and len(f.source) == len(f) for f in fixed)
+        # the candidate stage's own record is what inference hands to the refit
+        assert isinstance(block, Candidates) and isinstance(block, CandidateBlock)
+        assert all(isinstance(f, Candidates) and f.name == "chair" for f in fixed)
         return block
-
-    cands = CandidateBlock(cands.cls, cands.poses, cands.shapes, cands.keypoints, cands.losses,
-                           source=Rows(np.arange(len(cands))))
 
     cfg = InferenceConfig(solver="bruteforce", solver_params={}, beta=0.2, iterations=2, w_pair=1.0, pair_neutral=1.0,
                           w_context=1.0)
@@ -292,3 +273,111 @@ def test_another_solver_keeps_only_the_parameters_it_takes():
     assert c2.solver_params == {"time_limit": cfg.solver_params["time_limit"]}
     assert cfg.replace(solver="cpsat", solver_params={"num_workers": 2}).solver_params == {"num_workers": 2}
     assert cfg.replace(pairwise=False).solver_params == cfg.solver_params
+
+
+# ---------------------------------------------------------------- issue 17: one record, one config
+def test_one_candidate_record_with_the_old_block_names():
+    b = block("chair", [[0.0, 3.0, 0.1, 1.0], [1.0, 4.0, -0.2, 1.1]], losses=np.array([1.5, 0.5]))
+    assert isinstance(b, Candidates) and isinstance(b, CandidateBlock)
+    assert b.name == "chair" and b.cls.tolist() == ["chair", "chair"]
+    np.testing.assert_array_equal(b.shapes, b.p)
+    np.testing.assert_array_equal(b.keypoints, b.keypoints_3d)
+    np.testing.assert_array_equal(b.losses, b.loss)
+    assert b.boxes.shape == (2, 7) and not b.boxes.flags.writeable
+    t = b.take([1])
+    assert len(t) == 1 and t.loss.tolist() == [0.5]
+    np.testing.assert_array_equal(t.boxes, b.boxes[[1]])
+    c = CandidateBlock.concat([b, t])
+    assert len(c) == 3 and c.name == "chair"
+    with pytest.raises(ValueError):
+        CandidateBlock.concat([])
+    # explicit boxes travel with the rows
+    bx = np.arange(14.0).reshape(2, 7)
+    e = CandidateBlock("chair", b.poses, b.p, b.keypoints_3d, b.loss, boxes=bx)
+    np.testing.assert_array_equal(e.select([1]).boxes, bx[[1]])
+    np.testing.assert_array_equal(Candidates.concatenate([e, e]).boxes, np.concatenate([bx, bx]))
+
+
+def test_loss_is_L_where_refined_else_L_init():
+    b = block("chair", [[0.0, 3.0, 0.0, 1.0], [1.0, 4.0, 0.0, 1.0]])
+    import dataclasses
+
+    c = dataclasses.replace(b, L=np.array([np.nan, 2.0]), L_init=np.array([0.25, 9.0]))
+    assert c.loss.tolist() == [0.25, 2.0]
+
+
+def test_neg_logit_is_the_factors_one():
+    import factors
+
+    assert neg_logit is factors.neg_logit
+    x = np.array([1e-3, 0.2, 0.5, 0.999])
+    np.testing.assert_array_equal(neg_logit(x, 1e-3), np.log1p(-x) - np.log(x))  # a no-op clip
+
+
+def test_pair_energies_clip_q_before_the_power_only():
+    from seethrough_pgm.inference import pair_energies
+
+    class Fixed:
+        def __init__(self, lr):
+            self.lr = np.asarray(lr, float)
+
+        def log_ratio(self, a, b):
+            return self.lr
+
+    p = np.zeros((3, 4))
+    for beta in (0.25, 1.0, 3.0):
+        e, cl = pair_energies(Fixed([50.0, 0.0, -50.0]), p, p, 1e-3, beta=beta, neutral=0.5)
+        q = 1.0 / (1.0 + np.exp(np.log(0.5) - np.array([50.0, 0.0, -50.0])))
+        qc = np.clip(q, 1e-3, 1 - 1e-3) ** beta
+        np.testing.assert_array_equal(e, np.log1p(-qc) - np.log(qc))
+        assert cl.tolist() == [True, False, True]
+
+
+def test_one_default_config_immutable_and_hashable():
+    cfg = InferenceConfig()
+    assert cfg == InferenceConfig.load_default()
+    assert (cfg.tau_m, cfg.tau_u) == (0.3, 6.5)
+    assert hash(cfg) == hash(InferenceConfig.load_default())
+    assert len({cfg, InferenceConfig.load_default(), cfg.replace(beta=0.5)}) == 2
+    with pytest.raises(TypeError):
+        cfg.solver_params["time_limit"] = 1.0
+    c = InferenceConfig(candidates={"azimuth_offsets_deg": [0.0, 10.0]})
+    assert c.candidates["azimuth_offsets_deg"] == (0.0, 10.0)
+    assert hash(c) == hash(InferenceConfig.from_dict(c.to_dict()))
+    assert c.to_dict()["candidates"] == {"azimuth_offsets_deg": [0.0, 10.0]}
+    assert isinstance(c.to_dict()["solver_params"], dict)
+    assert cfg.replace(iterations=1).iterations == 1
+    import pickle
+
+    assert pickle.loads(pickle.dumps(c)) == c
+
+
+def test_seed_is_passed_to_a_solver_that_takes_one():
+    import solvers
+    from solvers.base import Outcome, Solver, Status
+
+    seen = []
+
+    @solvers.register
+    class _Seeded(Solver):
+        name = "test_seeded"
+
+        def __init__(self, *, seed=0):
+            self.seed = seed
+            seen.append(seed)
+
+        def _solve(self, graph, init, run):
+            return Outcome(np.zeros(graph.n_variables, np.int64), status=Status.FEASIBLE)
+
+    try:
+        cands, hm = _weak_scene()
+        cfg = InferenceConfig(solver="test_seeded", solver_params={}, iterations=1, seed=7)
+        infer({"chair": cands}, {"chair": hm}, CAM, {}, cfg, sigma=SIGMA)
+        assert seen == [7]
+        # a configured Solver object is used as it is
+        obj = _Seeded(seed=3)
+        seen.clear()
+        r = infer({"chair": cands}, {"chair": hm}, CAM, {}, cfg, sigma=SIGMA, solver=obj)
+        assert seen == [] and r.stats[0]["candidates"] == len(cands)
+    finally:
+        solvers.base._REGISTRY.pop("test_seeded", None)
