@@ -42,8 +42,8 @@ from typing import Any
 import numpy as np
 
 from seethrough_pgm.atomic import write_text
-from seethrough_pgm.evaluation.metrics import SceneObjects
 from seethrough_pgm.world.camera import Camera
+from seethrough_pgm.world.scene_objects import SceneObjects
 from seethrough_pgm.world.schema import (
     SCHEMA_VERSION,
     Mockup,

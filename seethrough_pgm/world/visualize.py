@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from seethrough_pgm.evaluation.metrics import SceneObjects
 from seethrough_pgm.world.boxes import box_corners_3d, box_corners_xz
 from seethrough_pgm.world.geometry import front_direction
+from seethrough_pgm.world.scene_objects import SceneObjects
 
 __all__ = ["ITERATION_COLOURS", "box_corners_3d", "overlay_png", "topview_png"]
 
