@@ -2,14 +2,16 @@
 
 ``keypoint_maps`` makes Gaussian maps (training targets, and the candidates' own maps);
 ``Heatmaps`` carries maps with their transform to image coordinates; ``peaks`` extracts
-local maxima. The detector (``KeypointDetector``) and its simulated counterpart import torch
-lazily: ``from seethrough_pgm.keypoints import KeypointDetector``.
+local maxima; ``KeypointDetector`` is the network (torch) and ``SimulatedDetector`` its
+simulated counterpart: ``from seethrough_pgm.keypoints import KeypointDetector``.
 """
 
 from __future__ import annotations
 
+from .detector import KeypointDetector
 from .maps import Heatmaps, keypoint_maps, stride_transform
 from .peaks import peaks
+from .simulated import SimulatedDetector
 
 __all__ = [
     "Heatmaps",
@@ -19,16 +21,3 @@ __all__ = [
     "peaks",
     "stride_transform",
 ]
-
-
-def __getattr__(name: str):
-    # torch is heavy: import the detector modules only when asked for.
-    if name == "KeypointDetector":
-        from .detector import KeypointDetector
-
-        return KeypointDetector
-    if name == "SimulatedDetector":
-        from .simulated import SimulatedDetector
-
-        return SimulatedDetector
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -33,6 +33,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from .detector import safe_torch_load
+
 __all__ = [
     "EfficientNetLite0",
     "STAGES",
@@ -235,8 +237,6 @@ def imagenet_weights_path() -> Path:
 
 def load_imagenet_state() -> dict[str, torch.Tensor]:
     """The package's ImageNet state dict, read with ``weights_only=True``."""
-    from .detector import safe_torch_load
-
     sd = safe_torch_load(imagenet_weights_path(), "EfficientNet-Lite0 ImageNet weights file")
     if not isinstance(sd, dict):
         raise ValueError("EfficientNet-Lite0 ImageNet weights: not a state dict")

@@ -14,10 +14,15 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
+from PIL import Image
+from tqdm import tqdm
+
+from seethrough_pgm.images import image_size
 
 from .model import ModelConfig
 
 __all__ = [
+    "ImageRecords",
     "KeypointData",
     "FLAG_VISIBLE",
     "FLAG_OCCLUDED",
@@ -44,8 +49,26 @@ def take_images(data, idx):
     })
 
 
+class ImageRecords:
+    """What a per-image data record shares (:class:`KeypointData`, the detector baseline's
+    ``DetectionData``): ``images`` first, array fields indexed on the image axis, ``names``.
+
+    Subclasses are frozen dataclasses with ``images``, ``bins``, ``image_sizes``, ``ratio``
+    and ``names`` among their fields.
+    """
+
+    __slots__ = ()
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def subset(self, idx):
+        """The images ``idx`` (every field indexed alike; see :func:`take_images`)."""
+        return take_images(self, idx)
+
+
 @dataclass(frozen=True)
-class KeypointData:
+class KeypointData(ImageRecords):
     """Images and keypoints of a dataset, at the network input size.
 
     Attributes
@@ -74,12 +97,6 @@ class KeypointData:
     image_sizes: np.ndarray
     ratio: np.ndarray
     names: tuple[str, ...]
-
-    def __len__(self) -> int:
-        return len(self.images)
-
-    def subset(self, idx) -> KeypointData:
-        return take_images(self, idx)
 
 
 def annotation_arrays(ann: dict, config: ModelConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -122,8 +139,6 @@ def annotation_arrays(ann: dict, config: ModelConfig) -> tuple[np.ndarray, np.nd
 
 
 def _letterbox(img, size):
-    from PIL import Image
-
     iw, ih = size
     W, H = img.size
     r = min(iw / W, ih / H)
@@ -144,9 +159,6 @@ def load_keypoint_data(
     progress: bool = True,
 ) -> KeypointData:
     """Read dataset folders into a :class:`KeypointData` (cached as ``.npz`` under ``cache_dir``)."""
-    from PIL import Image
-    from tqdm import tqdm
-
     if isinstance(folders, (str, Path)):
         folders = [folders]
     files: list[tuple[Path, Path]] = []
@@ -160,8 +172,6 @@ def load_keypoint_data(
         files = files[:limit]
     if not files:
         raise ValueError(f"no annotations found in {[str(f) for f in folders]}")
-    from seethrough_pgm.images import image_size
-
     for ip, _ in files:  # headers only, before anything decodes: a bomb is refused up front
         image_size(ip, colour=False)
 

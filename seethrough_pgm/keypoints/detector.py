@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from PIL import Image
 
+from seethrough_pgm.images import read_image
 from seethrough_pgm.paths import DATA_DIR
 
 from .data import _letterbox
@@ -66,8 +67,6 @@ def load_image(path: str | Path) -> np.ndarray:
 
     The size caps of :mod:`seethrough_pgm.images` apply (checked from the header first).
     """
-    from seethrough_pgm.images import read_image
-
     return read_image(path)[0]
 
 

@@ -10,6 +10,7 @@ full-width stride-2 stage of a ResNet halves the cost; the stride-32 stage sees 
 
 from __future__ import annotations
 
+import importlib
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -18,7 +19,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from seethrough_pgm.synth import models as _models
+from seethrough_pgm.objects import models as _models
 
 __all__ = ["KeypointNet", "ModelConfig", "CHAIR_KEYPOINTS", "TABLE_KEYPOINTS"]
 
@@ -206,8 +207,6 @@ ARCHITECTURES: dict[str, str] = {
 
 
 def _architecture(arch: str):
-    import importlib
-
     if arch not in ARCHITECTURES:
         raise ValueError(f"unknown keypoint network architecture {arch!r}; known: "
                          f"{', '.join(sorted(ARCHITECTURES))}")

@@ -23,11 +23,13 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
 
 from .backbone import FEATURE_CHANNELS, FEATURE_STRIDES, MEAN_255, STD_255, efficientnet_lite0
+from .maps import Heatmaps, stride_transform
 from .model import CHAIR_KEYPOINTS, ClassChannels, KeypointNet
 
 __all__ = ["ARCH", "EfficientKeypointConfig", "EfficientKeypointNet", "centre_heatmaps"]
@@ -191,10 +193,6 @@ def centre_heatmaps(detector, images, *, batch_size: int = 16):
     ValueError
         Where the detector's network has no centre head.
     """
-    import numpy as np
-
-    from .maps import Heatmaps, stride_transform
-
     net = detector.model
     if getattr(net, "centre_head", None) is None:
         raise ValueError("this detector's network has no centre channel (a v2 network trained "

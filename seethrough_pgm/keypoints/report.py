@@ -17,10 +17,12 @@ import json
 from pathlib import Path
 
 import numpy as np
+from PIL import Image
 
 from .data import FLAG_OCCLUDED, FLAG_VISIBLE, load_keypoint_data
 from .detector import KeypointDetector, load_image
 from .evaluate import format_metrics
+from .train import evaluate_model
 
 __all__ = [
     "evaluate_split",
@@ -36,8 +38,6 @@ THRESHOLDS = (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6)
 
 def evaluate_split(det: KeypointDetector, folder, cache_dir=None, thresholds=THRESHOLDS) -> dict:
     """Metrics of ``det`` on a dataset folder at several thresholds (see ``evaluate``)."""
-    from .train import evaluate_model
-
     data = load_keypoint_data(folder, det.config, cache_dir, progress=False)
     th = tuple(sorted(set(thresholds) | {round(det.threshold, 2)}))
     m = evaluate_model(det.model, data, th, det.nms_radius)
@@ -150,7 +150,6 @@ def figure_synthetic(det: KeypointDetector, folder, out_png, n: int = 4, cache_d
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from PIL import Image
 
     data = load_keypoint_data(folder, det.config, cache_dir, progress=False)
     # images with the most occluded keypoints first: where the point of the paper shows

@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+from PIL import Image, ImageDraw
 
 from .model import CHAIR_KEYPOINTS
 
@@ -36,8 +37,6 @@ def write_toy_dataset(
     out: str | Path, n: int, seed: int = 0, size: tuple[int, int] = (320, 240), max_objects: int = 3
 ) -> Path:
     """Write ``n`` toy images and annotations under ``out`` (returns ``out``)."""
-    from PIL import Image, ImageDraw
-
     out = Path(out)
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "annotations").mkdir(parents=True, exist_ok=True)

@@ -30,11 +30,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from PIL import Image
 from torch.nn import functional as F
+from tqdm import tqdm
 
 from seethrough_pgm.atomic import atomic_path, write_text
 
 from .data import KeypointData, load_keypoint_data
+from .detector import safe_torch_load
 from .evaluate import choose_threshold, f1_score, format_metrics, keypoint_metrics
 from .maps import Heatmaps, keypoint_maps, stride_transform
 from .model import KeypointNet, ModelConfig, count_parameters
@@ -147,8 +150,6 @@ def _augment(
     perm: list[int],
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """A training batch: float images ``[B, 3, h, w]`` in [0, 1] and points ``[B, M, C, 2]``."""
-    from PIL import Image
-
     B, h, w, _ = imgs_u8.shape
     imgs = imgs_u8.copy()
     for b in np.nonzero(rng.random(B) < cfg.jpeg_p)[0]:
@@ -360,8 +361,6 @@ def load_checkpoint(path: str | Path) -> dict:
     state, the numpy RNG state (a dict of ints) and the torch RNG state (a tensor); older
     checkpoints' numpy scalars are allowed. Raises ValueError naming the file otherwise.
     """
-    from .detector import safe_torch_load
-
     state = safe_torch_load(path, "training checkpoint")
     missing = [k for k in ("model", "ema", "opt", "rng", "torch_rng") if not isinstance(state, dict)
                or k not in state]
@@ -440,8 +439,6 @@ def train(
     -------
     dict : the history and the best validation figures.
     """
-    from tqdm import tqdm
-
     out = Path(out)
     ckpt_path, state = resume_state(out, checkpoint, fresh)
     if state is not None:
@@ -478,8 +475,6 @@ def train(
         )
     else:
         if init is not None:  # start from shipped-format weights (fine-tuning, no checkpoint)
-            from .detector import safe_torch_load
-
             blob = safe_torch_load(init, "keypoint weights file")
             if ModelConfig.from_dict(blob["config"]) != model_config:
                 raise ValueError(f"--init {init}: its architecture differs from the one asked for")

@@ -31,6 +31,7 @@ Running the same command again resumes (model, EMA, optimiser, RNG states, histo
 from __future__ import annotations
 
 import argparse
+import io
 import math
 import shlex
 import signal
@@ -41,9 +42,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from PIL import Image
+from torch.nn import functional as F
 
 from seethrough_pgm.atomic import atomic_path
 
+from .detector import safe_torch_load
 from .evaluate import choose_threshold, f1_score, format_metrics
 from .maps import keypoint_maps
 from .model import CHAIR_KEYPOINTS, TABLE_KEYPOINTS, count_parameters
@@ -176,11 +180,6 @@ def augment_torch(imgs: torch.Tensor, points: np.ndarray, cfg: TrainConfig,
     brightness, gamma, greyscale, blur, noise and JPEG (JPEG on the CPU for the images drawn);
     noise from a device generator seeded from ``rng``. Returns float images in [0, 1] and
     points ``[B, M, C, 2]`` (on the device)."""
-    import io
-
-    from PIL import Image
-    from torch.nn import functional as F
-
     dev = imgs.device
     B, h, w, _ = imgs.shape
     sel = np.nonzero(rng.random(B) < cfg.jpeg_p)[0]
@@ -288,8 +287,6 @@ def train_v2(data, out, config: TrainV2Config, model_config: EfficientKeypointCo
     model = EfficientKeypointNet(model_config, pretrained=config.pretrained and fresh_start)
     ema = EfficientKeypointNet(model_config)
     if state is None and init is not None:
-        from .detector import safe_torch_load
-
         blob = safe_torch_load(init, "keypoint weights file")
         if EfficientKeypointConfig.from_dict(blob["config"]) != model_config:
             raise ValueError(f"init {init}: its architecture differs from the one asked for")
@@ -533,8 +530,6 @@ def main(argv=None) -> int:
     except (KeyError, ValueError) as exc:
         ap.error(f"bad architecture arguments: {exc}")
     if args.init:
-        from .detector import safe_torch_load
-
         mcfg = EfficientKeypointConfig.from_dict(safe_torch_load(args.init)["config"])
     cfg = TrainV2Config(epochs=args.epochs, minutes=args.minutes, max_steps=args.max_steps,
                         batch_size=args.batch_size, lr=args.lr, seed=args.seed,
