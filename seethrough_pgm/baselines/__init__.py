@@ -17,12 +17,19 @@ Torch and the shipped artefacts are loaded only when a method is made. See
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
+
+from seethrough_pgm.inference.config import InferenceConfig
+from seethrough_pgm.pipeline import SeeThrough
 
 __all__ = ["METHODS", "make_method"]
 
 #: The method names :func:`make_method` knows, in the evaluation's order.
 METHODS: tuple[str, ...] = ("seethrough", "no-pairwise", "single-iteration", "detector", "exemplar")
+#: Where the baselines' classes live (imported when a method is made: they load torch).
+_BASELINES = {"detector": "seethrough_pgm.baselines.detector:CenterNetDetector",
+              "exemplar": "seethrough_pgm.baselines.exemplar:ExemplarDetector"}
 
 
 def make_method(name: str, *, config: Any = None, **kwargs: Any) -> Any:
@@ -46,9 +53,6 @@ def make_method(name: str, *, config: Any = None, **kwargs: Any) -> Any:
     if name not in METHODS:
         raise ValueError(f"unknown method {name!r}; known: {', '.join(METHODS)}")
     if name in ("seethrough", "no-pairwise", "single-iteration"):
-        from seethrough_pgm.config import InferenceConfig
-        from seethrough_pgm.pipeline import SeeThrough
-
         cfg = config or InferenceConfig.load_default()
         if name == "no-pairwise":
             cfg = cfg.replace(pairwise=False)
@@ -59,10 +63,5 @@ def make_method(name: str, *, config: Any = None, **kwargs: Any) -> Any:
         return st
     if config is not None:
         raise ValueError(f"method {name!r} takes no InferenceConfig")
-    if name == "detector":
-        from seethrough_pgm.baselines.detector import CenterNetDetector
-
-        return CenterNetDetector.load_default(**kwargs)
-    from seethrough_pgm.baselines.exemplar import ExemplarDetector
-
-    return ExemplarDetector.load_default(**kwargs)
+    module, cls = _BASELINES[name].split(":")
+    return getattr(importlib.import_module(module), cls).load_default(**kwargs)

@@ -12,6 +12,7 @@ the least-squares fit of the projected model's 2D box to the detected box (scipy
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -19,13 +20,16 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial import ConvexHull, QhullError
 
-from seethrough_pgm.geometry import object_to_world, wrap_angle
+from seethrough_pgm.world.geometry import object_to_world, wrap_angle
+from seethrough_pgm.world.mockup import MockupObject, SceneMockup
+from seethrough_pgm.world.schema import Pose
 
 __all__ = [
     "BoxFit",
     "ray_azimuth",
     "observation_angle",
     "world_azimuth",
+    "lift_detections",
     "hull_points",
     "projected_box",
     "fit_box",
@@ -181,3 +185,36 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou: float = 0.4, max_out: int | 
             break
         alive &= J[i] <= iou
     return np.array(keep, int)
+
+
+def lift_detections(dets, camera, object_class, *, method: str, fit_scale: bool,
+                    scale_sigma: float = 0.1, timings: dict | None = None, info: dict | None = None,
+                    max_rms_frac: float = 0.5):
+    """Detections ``(box, score, theta, ObjectModel, hull points)`` -> ``SceneMockup``.
+
+    A detection whose fit fails (box above the horizon, object behind the camera) or leaves
+    a residual above ``max_rms_frac`` of its box height is dropped (counted in
+    ``inference["dropped"]``).
+    """
+    t = time.perf_counter()
+    objs, dropped = [], 0
+    names = object_class.keypoint_names
+    for box, score, theta, m, hull in dets:
+        f = fit_box(camera, hull, theta, box, fit_scale=fit_scale, scale_sigma=scale_sigma)
+        if not f.ok or f.rms_px > max_rms_frac * max(1.0, box[3] - box[1]):
+            dropped += 1
+            continue
+        w, h, d = m.dims
+        kp = object_to_world(m.keypoints_of(names), f.x, f.z, f.theta, f.s) \
+            if set(names) <= set(m.keypoint_names) else None
+        objs.append(MockupObject(
+            cls=object_class.name, pose=Pose(f.x, f.z, f.theta, f.s), dims=(w, h, d),
+            model_id=m.model_id, score=float(np.clip(score, 0.0, 1.0)),
+            box=np.array([f.x, f.z, f.s * w / 2, f.s * d / 2, f.theta, 0.0, f.s * h]),
+            iteration=1, keypoints_3d=kp))
+    tm = dict(timings or {})
+    tm["lift"] = time.perf_counter() - t
+    inf = {"method": method, "detections": len(dets), "dropped": dropped,
+           "candidates": {object_class.name: len(dets)},
+           "timings": {k: round(v, 4) for k, v in tm.items()}, **(info or {})}
+    return SceneMockup(tuple(objs), camera=camera, inference=inf)
