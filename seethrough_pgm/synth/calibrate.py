@@ -21,6 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from seethrough_pgm.objects.models import CHAIR_KEYPOINTS
+from seethrough_pgm.paths import DATA_DIR, shared_dir
+
 __all__ = ["SEAT_HEIGHT", "PARAMS", "UPRIGHT", "KEYPOINTNET_IDS", "load_keypointnet", "measure", "calibrate",
            "main"]
 
@@ -69,8 +72,6 @@ def load_keypointnet(path: str | Path) -> tuple[list[str], np.ndarray]:
     points : array [N, 10, 3]
         Keypoints in :data:`KEYPOINTNET_IDS` order (our standard order), facing -z.
     """
-    from seethrough_pgm.synth.models import CHAIR_KEYPOINTS
-
     data = json.loads(Path(path).read_text())
     ids, pts = [], []
     want = [KEYPOINTNET_IDS[n] for n in CHAIR_KEYPOINTS]
@@ -148,8 +149,6 @@ def calibrate(path: str | Path) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     """Command line: write the calibrated proportions (see the module docstring)."""
-    from seethrough_pgm.paths import DATA_DIR, shared_dir
-
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sd = shared_dir()
     default = None if sd is None else sd / "data/keypointnet/chair.json"

@@ -41,7 +41,8 @@ from tqdm import tqdm
 
 from seethrough_pgm import __version__
 from seethrough_pgm.atomic import atomic_path, write_text
-from seethrough_pgm.schema import Annotation, SchemaError, load_annotation
+from seethrough_pgm.images import image_size, read_image
+from seethrough_pgm.synth.looks import sampler
 from seethrough_pgm.synth.occlusion import BIN_EDGES, BINS
 from seethrough_pgm.synth.render import RenderResult, sample_image
 from seethrough_pgm.synth.scenes import (
@@ -52,6 +53,8 @@ from seethrough_pgm.synth.scenes import (
     save_scene_database,
     scene_database,
 )
+from seethrough_pgm.synth.seeds import _SEED_STRIDE, SPLITS, image_seed
+from seethrough_pgm.world.schema import Annotation, SchemaError, load_annotation
 
 __all__ = [
     "GENERATOR_VERSION",
@@ -70,20 +73,6 @@ GENERATOR_VERSION = "synth-1"
 JOURNAL = ".synth-journal.jsonl"
 #: Sub-folders whose ``NNNNN.*`` files a dataset owns.
 _OWNED = ("images", "annotations", "depth", "masks")
-#: Split ids used in image seeds.
-SPLITS = {"none": 0, "train": 1, "val": 2, "test": 3}
-_SEED_STRIDE = 10_000_000
-
-
-def image_seed(seed: int, split: str, i: int) -> int:
-    """Seed of image ``i``: ``(4 * seed + SPLITS[split]) * 10**7 + i`` (disjoint across splits)."""
-    if split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; known: {list(SPLITS)}")
-    if not 0 <= i < _SEED_STRIDE:
-        raise ValueError(f"image index must be in [0, {_SEED_STRIDE}), got {i}")
-    if seed < 0:
-        raise ValueError(f"seed must be >= 0, got {seed}")
-    return (4 * int(seed) + SPLITS[split]) * _SEED_STRIDE + int(i)
 
 
 def _png(arr: np.ndarray, path: Path) -> None:
@@ -177,8 +166,6 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, size: tuple[int, int] 
     if generator == GENERATOR_VERSION:
         sample = sample_image
     else:
-        from seethrough_pgm.synth.looks import sampler
-
         sample = sampler(generator)  # ValueError naming the known versions
     params = {"generator_version": generator, "seed": int(seed), "split": split, "n": n,
               "size": list(size), "families": list(families), "stratified": bool(stratify),
@@ -400,14 +387,10 @@ class SynthDataset:
     def image(self, i: int) -> np.ndarray:
         """RGB uint8 [H, W, 3] (the caps of :mod:`seethrough_pgm.images` apply: a file outside
         them, a decompression bomb say, is an :class:`~seethrough_pgm.images.ImageError`)."""
-        from seethrough_pgm.images import read_image
-
         return read_image(self.root / self.files[i]["image"])[0]
 
     def _open(self, i: int, key: str):
         """The PIL image of file ``key`` of image ``i``, its header checked against the caps."""
-        from seethrough_pgm.images import image_size
-
         p = self.root / self.files[i][key]
         image_size(p, colour=False)
         return Image.open(p)

@@ -36,9 +36,23 @@ import io
 import math
 
 import numpy as np
-from PIL import Image, ImageFilter
+from PIL import Image, ImageDraw, ImageFilter
+from scipy.ndimage import convolve, gaussian_filter
+from skimage import data as skdata
 
-from seethrough_pgm.schema import Annotation, Scene
+from seethrough_pgm.synth.appearance import _value_noise2
+from seethrough_pgm.synth.distractors import add_clutter
+from seethrough_pgm.synth.render import (
+    RenderResult,
+    _drop_out_of_view,
+    draw_keypoints,
+    render_scene,
+    sample_image,
+    sample_view,
+)
+from seethrough_pgm.synth.scenes import ModelPool
+from seethrough_pgm.synth.seeds import image_seed
+from seethrough_pgm.world.schema import Annotation, Scene
 
 __all__ = ["GENERATOR", "GENERATORS", "sample_image_v2", "restyle", "texture_sources",
            "P_CHAIR_FREE", "sampler", "contact_sheet"]
@@ -54,8 +68,6 @@ P_CROP = 0.3
 def sampler(generator: str):
     """The ``sample_image``-like function of a generator version."""
     if generator == "synth-1":
-        from seethrough_pgm.synth.render import sample_image
-
         return sample_image
     if generator == "synth-2":
         return sample_image_v2
@@ -70,12 +82,10 @@ def texture_sources() -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
     Grey ones (brick, gravel, grass, the moon's surface) are high-pass detail in [-1, 1] (zero mean,
     unit-ish spread); colour ones are RGB in [0, 1] (pictures, object textures).
     """
-    from skimage import data
-
     grey = []
     for name in ("brick", "gravel", "grass", "moon"):
         try:
-            g = np.asarray(getattr(data, name)(), np.float32)
+            g = np.asarray(getattr(skdata, name)(), np.float32)
         except Exception:  # noqa: BLE001 - an image that needs a download is skipped
             continue
         if g.ndim == 3:
@@ -86,7 +96,7 @@ def texture_sources() -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
     for name in ("coffee", "chelsea", "astronaut", "rocket", "motorcycle_left", "hubble_deep_field",
                  "immunohistochemistry", "retina", "color"):
         try:
-            c = np.asarray(getattr(data, name)())
+            c = np.asarray(getattr(skdata, name)())
         except Exception:  # noqa: BLE001
             continue
         if c.ndim == 3 and c.shape[2] >= 3:
@@ -96,8 +106,6 @@ def texture_sources() -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
 
 def _fractal(x: np.ndarray, y: np.ndarray, scale: float, seed: int, octaves: int = 3) -> np.ndarray:
     """Fractal value noise in about [-1, 1] at world coordinates (metres)."""
-    from seethrough_pgm.synth.render import _value_noise2
-
     out = np.zeros(x.shape, np.float32)
     amp, tot = 1.0, 0.0
     for o in range(octaves):
@@ -145,14 +153,6 @@ def sample_image_v2(seed: int, size: tuple[int, int] = (320, 240), families=None
     ``randomize=False`` gives the plain look of synth-1's ``randomize=False`` on the synth-2
     scene (clutter, crop and chair-free rooms still apply).
     """
-    from seethrough_pgm.synth.distractors import add_clutter
-    from seethrough_pgm.synth.render import (
-        RenderResult,
-        _drop_out_of_view,
-        render_scene,
-        sample_view,
-    )
-
     rng = np.random.default_rng([int(seed), 2])
     scene, cam = sample_view(rng, size, families=families, family=family, pool=pool)
     chair_free = bool(rng.random() < P_CHAIR_FREE)
@@ -317,8 +317,6 @@ def restyle(res, rng: np.random.Generator) -> np.ndarray:
         sel = (surf == 1) | (surf == 2)
         if len(scene.objects) and sel.any():
             sh = _box_shadow(X, sel, L, scene)
-            from scipy.ndimage import gaussian_filter
-
             sh = gaussian_filter(sh, float(rng.uniform(2.0, 6.0))) * sel
             gain = gain * (1 - float(rng.uniform(0.25, 0.55)) * sh)
         img = img * gain[..., None].astype(np.float32)
@@ -396,8 +394,6 @@ def _camera_effects(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
             k[n // 2, :] = 1
         else:
             np.fill_diagonal(k, 1)
-        from scipy.ndimage import convolve
-
         a = np.asarray(im, np.float32)
         a = np.stack([convolve(a[..., c], k / k.sum(), mode="nearest") for c in range(3)], -1)
         im = Image.fromarray(np.clip(a + 0.5, 0, 255).astype(np.uint8))
@@ -430,12 +426,6 @@ def contact_sheet(n: int = 12, seed: int = 0, cols: int = 4, size: tuple[int, in
                   keypoints: bool = True, tile: tuple[int, int] | None = (240, 180)) -> Image.Image:
     """synth-2 train-split images ``0..n-1`` of dataset seed ``seed`` in a grid (keypoints
     drawn: filled visible, rings occluded; a red corner mark on chair-free rooms)."""
-    from PIL import ImageDraw
-
-    from seethrough_pgm.synth.dataset import image_seed
-    from seethrough_pgm.synth.render import draw_keypoints
-    from seethrough_pgm.synth.scenes import ModelPool
-
     pool = ModelPool(seed=4 * seed + 1)
     tiles = []
     for i in range(n):

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from seethrough_pgm.camera import Camera
+from seethrough_pgm.world.camera import Camera
 
 __all__ = [
     "BINS",

@@ -32,9 +32,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from seethrough_pgm.camera import Camera
-from seethrough_pgm.schema import Pose, Room, Scene, SceneObject
-from seethrough_pgm.synth.models import STYLES, ObjectModel, generate_model, model_from_id
+from seethrough_pgm.objects.models import STYLES, ObjectModel, generate_model, model_from_id
+from seethrough_pgm.world.camera import Camera
+from seethrough_pgm.world.schema import Pose, Room, Scene, SceneObject
 
 __all__ = [
     "FAMILIES",
