@@ -12,8 +12,12 @@ no torch model travels over the network.
 
 from __future__ import annotations
 
+import hashlib
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
+
+from tqdm import tqdm
 
 __all__ = ["check_scheduler", "client_for", "map_tasks", "run_study"]
 
@@ -53,10 +57,7 @@ def map_tasks(address: str, fn: Callable, args: Sequence[Any], *, progress: bool
     lost with its worker is resubmitted by the scheduler. ``deadline`` (``time.time()``): tasks
     not started by then are cancelled.
     """
-    import time
-
     from distributed import as_completed
-    from tqdm import tqdm
 
     client = client_for(address)
     try:
@@ -88,21 +89,18 @@ def map_tasks(address: str, fn: Callable, args: Sequence[Any], *, progress: bool
 _STUDIES: dict[str, Any] = {}
 
 
-def _study_task(spec_item):
-    """Worker side: run one image of a study (the Study is rebuilt once per worker)."""
-    import hashlib
-
+def _study_task(task):
+    """Worker side: run one image of a study (the study is rebuilt once per worker from its
+    class, pickled by reference, and its spec)."""
     import cloudpickle
     import torch
 
-    spec, item = spec_item
+    study_cls, spec, item = task
     key = hashlib.sha256(cloudpickle.dumps(spec)).hexdigest()
     st = _STUDIES.get(key)
     if st is None:
-        from seethrough_pgm.evaluation.study import Study
-
         torch.set_num_threads(1)
-        st = Study(**spec)
+        st = study_cls(**spec)
         st.prepare()
         _STUDIES.clear()
         _STUDIES[key] = st
@@ -114,5 +112,5 @@ def run_study(study, items: Sequence, address: str, progress: bool = False,
     """Run a :class:`~seethrough_pgm.evaluation.study.Study`'s images on the cluster."""
     spec = study.spec()
     todo = [it for it in items if not all(study.done(m, it.stem) for m in study.methods)]
-    return map_tasks(address, _study_task, [(spec, it) for it in todo], progress=progress,
+    return map_tasks(address, _study_task, [(type(study), spec, it) for it in todo], progress=progress,
                      desc="evaluate", deadline=deadline)

@@ -51,8 +51,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from seethrough_pgm.evaluation.boxes import iou3d
 from seethrough_pgm.evaluation.metrics import TAU_J, TAU_THETA_DEG, f1
+from seethrough_pgm.objects import AZIMUTH_SYMMETRY
+from seethrough_pgm.world.boxes import box_corners_3d, iou3d
 
 __all__ = [
     "MEASURES",
@@ -83,7 +84,7 @@ def symmetry_order(cls: str, dims: Sequence[float] | None = None,
     :data:`SQUARE_TOLERANCE` is four-fold.
     """
     if orders is None:
-        from seethrough_pgm.objects import AZIMUTH_SYMMETRY as orders
+        orders = AZIMUTH_SYMMETRY
     k = int(orders.get(cls, 1))
     if k < 1:
         raise ValueError(f"symmetry order of class {cls!r} must be >= 1, got {k}")
@@ -127,8 +128,6 @@ def projected_boxes(camera, boxes: np.ndarray, clip: bool = True) -> np.ndarray:
         Corners behind the camera are left out; a box wholly behind it, or (clipped) wholly
         outside the image, is the empty box of zero area at its clipped position.
     """
-    from seethrough_pgm.visualize import box_corners_3d
-
     b = np.asarray(boxes, float).reshape(-1, 7)
     out = np.zeros((len(b), 4))
     if len(b) == 0:

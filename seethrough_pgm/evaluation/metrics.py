@@ -23,12 +23,12 @@ Examples
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from seethrough_pgm.evaluation.boxes import box_from_points, iou3d
+from seethrough_pgm.world.boxes import iou3d
+from seethrough_pgm.world.scene_objects import SceneObjects
 
 __all__ = [
     "ANGLE_PERIOD",
@@ -46,50 +46,6 @@ TAU_J = 0.25
 TAU_THETA_DEG = 30.0
 #: Azimuth symmetry per class (radians): a table looks the same turned by pi.
 ANGLE_PERIOD = {"chair": 2 * np.pi, "table": np.pi}
-
-
-@dataclass(frozen=True)
-class SceneObjects:
-    """Objects of one scene for evaluation: boxes [N, 7] (see ``boxes``), azimuths [N], classes."""
-
-    boxes: np.ndarray
-    yaw: np.ndarray
-    classes: tuple[str, ...]
-
-    def __post_init__(self) -> None:
-        b = np.asarray(self.boxes, float).reshape(-1, 7)
-        y = np.asarray(self.yaw, float).reshape(-1)
-        if len(b) != len(y) or len(b) != len(self.classes):
-            raise ValueError(
-                f"SceneObjects: {len(b)} boxes, {len(y)} yaws and {len(self.classes)} classes differ"
-            )
-        object.__setattr__(self, "boxes", b)
-        object.__setattr__(self, "yaw", y)
-        object.__setattr__(self, "classes", tuple(self.classes))
-
-    def __len__(self) -> int:
-        return len(self.yaw)
-
-    @classmethod
-    def from_scene(cls, scene, classes: Sequence[str] | None = None) -> SceneObjects:
-        """From a ``schema.Scene`` / ``Mockup`` (boxes from ``SceneObject.box3d``), optionally
-        keeping only ``classes``; mockups from ``mockup.SceneMockup`` use their own boxes."""
-        if hasattr(scene, "scene_objects"):
-            so = scene.scene_objects()
-            return so if classes is None else so._keep(classes)
-        objs = [o for o in scene.objects if classes is None or o.cls in classes]
-        if not objs:
-            return cls(np.zeros((0, 7)), np.zeros(0), ())
-        yaw = np.array([o.pose.theta for o in objs])
-        boxes = box_from_points(np.stack([o.box3d() for o in objs]), yaw)
-        return cls(boxes, yaw, tuple(o.cls for o in objs))
-
-    def _keep(self, classes: Sequence[str]) -> SceneObjects:
-        keep = np.array([c in classes for c in self.classes], bool)
-        return SceneObjects(self.boxes[keep], self.yaw[keep], tuple(np.array(self.classes, object)[keep]))
-
-    def of_class(self, name: str) -> SceneObjects:
-        return self._keep((name,))
 
 
 def angle_difference(a: np.ndarray, b: np.ndarray, period: float = 2 * np.pi) -> np.ndarray:

@@ -22,8 +22,14 @@ from pathlib import Path
 import numpy as np
 
 from seethrough_pgm.atomic import atomic_path, write_text
-from seethrough_pgm.evaluation.measures import MEASURES
-from seethrough_pgm.evaluation.metrics import TAU_J, TAU_THETA_DEG
+from seethrough_pgm.evaluation.measures import MEASURES, paired_bootstrap
+from seethrough_pgm.evaluation.metrics import TAU_J, TAU_THETA_DEG, SceneObjects
+from seethrough_pgm.evaluation.study import _family, evaluate_study
+from seethrough_pgm.keypoints.detector import load_image
+from seethrough_pgm.world.boxes import box_corners_3d, box_corners_xz
+from seethrough_pgm.world.geometry import front_direction
+from seethrough_pgm.world.mockup import SceneMockup
+from seethrough_pgm.world.schema import Scene, load_annotation
 
 __all__ = ["CLAIMS", "METHOD_COLOURS", "check_claims", "summarise", "write_report"]
 
@@ -100,8 +106,6 @@ def check_claims(summary: dict, tables: dict | None = None, n_boot: int = 1000) 
     "evidence"}`` from :func:`summarise` output; with the object ``tables`` also the paired
     bootstrap (over images) of the deciding difference: ``difference``, ``ci95`` and
     ``significant`` (the interval excludes 0)."""
-    from seethrough_pgm.evaluation.measures import paired_bootstrap
-
     ms = list(summary["overall"])
     out = {}
 
@@ -324,14 +328,6 @@ def plot_gallery(data: str | Path, study_out: str | Path, stems: Sequence[str],
     method (its objects coloured, the ground truth in grey)."""
     from matplotlib.patches import Polygon
 
-    from seethrough_pgm.evaluation.boxes import box_corners_xz
-    from seethrough_pgm.evaluation.metrics import SceneObjects
-    from seethrough_pgm.geometry import front_direction
-    from seethrough_pgm.keypoints.detector import load_image
-    from seethrough_pgm.mockup import SceneMockup
-    from seethrough_pgm.schema import Scene, load_annotation
-    from seethrough_pgm.visualize import box_corners_3d
-
     plt = _plt()
     data, study_out = Path(data), Path(study_out)
     n, k = len(stems), len(methods)
@@ -415,8 +411,6 @@ def write_report(data: str | Path, study_out: str | Path, report_dir: str | Path
     """Score the study's cache and write the report (see the module docstring); returns
     the ``metrics.json`` content. ``dirs``: method -> cache folder (``Study.dirs``; default:
     the one under ``study_out`` made on this dataset). Every file is written atomically."""
-    from seethrough_pgm.evaluation.study import _family, evaluate_study
-
     report_dir = Path(report_dir)
     report_dir.mkdir(parents=True, exist_ok=True)
     ev = evaluate_study(data, study_out, methods, progress=progress, dirs=dirs)

@@ -32,16 +32,40 @@ others); one that does not, or whose ``seethrough synth`` run has not finished, 
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
+import os
+import socket
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
+from seethrough_pgm import baselines
 from seethrough_pgm.atomic import write_json
+from seethrough_pgm.baselines import detector as detector_baseline
+from seethrough_pgm.baselines import exemplar as exemplar_baseline
+from seethrough_pgm.evaluation.distributed import run_study
+from seethrough_pgm.evaluation.measures import ObjectTable, object_rows, symmetry_order
+from seethrough_pgm.evaluation.metrics import SceneObjects
+from seethrough_pgm.images import image_size
+from seethrough_pgm.inference.config import InferenceConfig
+from seethrough_pgm.keypoints import KeypointDetector, SimulatedDetector
+from seethrough_pgm.keypoints import detector as keypoint_detector
+from seethrough_pgm.keypoints.detector import load_image
+from seethrough_pgm.paths import DATA_DIR
+from seethrough_pgm.pipeline import SeeThrough
+from seethrough_pgm.synth import scenes as synth_scenes
+from seethrough_pgm.synth.dataset import JOURNAL
+from seethrough_pgm.synth.occlusion import box_corners, occlusion_bins, occlusion_of_boxes
+from seethrough_pgm.world.boxes import box_corners_3d
+from seethrough_pgm.world.mockup import SceneMockup
+from seethrough_pgm.world.schema import Scene, load_annotation
 
 __all__ = [
     "BASELINES",
@@ -99,8 +123,6 @@ def load_items(data: str | Path, limit: int | None = None, order_seed: int | Non
         returned is outside the caps of :mod:`seethrough_pgm.images` (a decompression bomb, a
         file that is no image, a grey or tiny one), checked from its header alone.
     """
-    from seethrough_pgm.images import image_size
-
     root = Path(data)
     ann_dir = root / "annotations"
     if not ann_dir.is_dir():
@@ -151,8 +173,6 @@ def check_dataset(data: str | Path, anns: Sequence[Path] | None = None) -> dict 
         there), or the annotation files differ from those the manifest lists (naming the first
         difference), or a listed image is missing.
     """
-    from seethrough_pgm.synth.dataset import JOURNAL
-
     root = Path(data)
     if (root / JOURNAL).is_file():
         raise ValueError(f"{root}: a `seethrough synth` run into this folder has not finished "
@@ -180,8 +200,6 @@ def dataset_key(data: str | Path) -> dict:
     """What a dataset's results depend on: ``{"manifest": sha256}`` of its manifest, or
     ``{"files": sha256}`` over the names and bytes of its annotations and images where there is
     no manifest; plus the held-out family the manifest names (None without one)."""
-    import hashlib
-
     root = Path(data)
     man = check_dataset(root)
     if man is not None:
@@ -202,19 +220,13 @@ def held_out_family(data: str | Path) -> str:
     man = _manifest(Path(data))
     fam = man.get("held_out_family") if man else None
     if not fam:
-        from seethrough_pgm.synth.scenes import HELD_OUT_FAMILY
-
-        fam = HELD_OUT_FAMILY
+        fam = synth_scenes.HELD_OUT_FAMILY
     return str(fam)
 
 
 def shipped_data_digest() -> str:
     """sha256 (16 hex) of the shipped templates and pair priors every method builds on (part of
     a method's configuration: refitting either must not reuse old results)."""
-    import hashlib
-
-    from seethrough_pgm.paths import DATA_DIR
-
     h = hashlib.sha256()
     for sub in ("templates", "priors"):
         for f in sorted((DATA_DIR / sub).glob("*.json")):
@@ -227,9 +239,6 @@ def shipped_data_digest() -> str:
 def _write_cache(path: Path, text: str) -> None:
     """Atomic write of a cache file; the temporary is named after this host and process
     (``.<name>.<host>.<pid>.tmp``) so a later run can remove a killed writer's leftovers."""
-    import os
-    import socket
-
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{socket.gethostname()}.{os.getpid()}.tmp")
     with open(tmp, "w") as fh:
@@ -241,9 +250,6 @@ def _write_cache(path: Path, text: str) -> None:
 
 def clean_stale_temporaries(folder: Path) -> list[Path]:
     """Remove the temporaries of dead writers on this host in ``folder``; returns them."""
-    import os
-    import socket
-
     host = socket.gethostname()
     gone = []
     if not folder.is_dir():
@@ -304,8 +310,6 @@ class Study:
                  detector: Any = "shipped", config=None,
                  method_factory: Callable[[str], Any] | None = None,
                  baseline_weights: dict[str, str | Path] | None = None) -> None:
-        from seethrough_pgm.config import InferenceConfig
-
         bad = [m for m in methods if m not in METHODS]
         if bad:
             raise ValueError(f"unknown method {bad[0]!r}; known: {', '.join(METHODS)}")
@@ -324,10 +328,9 @@ class Study:
             self.detector_name = f"weights {Path(detector)} sha256 {_sha(Path(detector))}"
             detector = Path(detector)
         elif detector == "shipped":
-            from seethrough_pgm.keypoints.detector import DEFAULT_WEIGHTS
-
-            self.detector_name = "shipped" + (f" sha256 {_sha(DEFAULT_WEIGHTS)}"
-                                              if DEFAULT_WEIGHTS.is_file() else "")
+            weights = keypoint_detector.DEFAULT_WEIGHTS
+            self.detector_name = "shipped" + (f" sha256 {_sha(weights)}"
+                                              if weights.is_file() else "")
         else:
             self.detector_name = detector if isinstance(detector, str) else type(detector).__name__
         self._detector = detector
@@ -383,8 +386,6 @@ class Study:
     def key(self, method: str) -> str:
         """The cache folder name of ``method``: a hash of its record (without the data path,
         so a moved dataset keeps its cache)."""
-        import hashlib
-
         if method not in self._keys:
             rec = {k: v for k, v in self.record(method).items() if k != "data"}
             self._keys[method] = hashlib.sha256(
@@ -429,20 +430,12 @@ class Study:
 
     def _seethrough(self):
         if self._pipeline is None:
-            from seethrough_pgm.pipeline import SeeThrough
-
             det = self._detector
             if isinstance(det, Path):
-                from seethrough_pgm.keypoints import KeypointDetector
-
                 det = KeypointDetector.load(det)
             elif det == "shipped":
-                from seethrough_pgm.keypoints import KeypointDetector
-
                 det = KeypointDetector.load_default()
             elif det == "simulated":
-                from seethrough_pgm.keypoints import SimulatedDetector
-
                 det = SimulatedDetector(seed=1)
             self._pipeline = SeeThrough(["chair"], detector=det, config=self.config)
         return self._pipeline
@@ -453,25 +446,16 @@ class Study:
             if name in self.baseline_weights:
                 path = self.baseline_weights[name]
                 if name == "detector":
-                    from seethrough_pgm.baselines.detector import CenterNetDetector
-
-                    self._baselines[name] = CenterNetDetector.load(path)
+                    self._baselines[name] = detector_baseline.CenterNetDetector.load(path)
                 else:
-                    from seethrough_pgm.baselines.exemplar import ExemplarDetector
-
-                    self._baselines[name] = ExemplarDetector.load(path)
+                    self._baselines[name] = exemplar_baseline.ExemplarDetector.load(path)
                 return self._baselines[name]
             if factory is None:
-                try:
-                    from seethrough_pgm.baselines import make_method as factory
-                except ImportError as exc:
-                    raise ValueError(f"method {name!r} needs seethrough_pgm.baselines ({exc})") from None
+                factory = baselines.make_method
             self._baselines[name] = factory(name)
         return self._baselines[name]
 
     def _heatmaps(self, st, image, ann):
-        from seethrough_pgm.keypoints import SimulatedDetector
-
         if isinstance(st.detector, SimulatedDetector):
             return st.detector.heatmaps(ann)
         return st.detector.heatmaps(image)
@@ -479,9 +463,6 @@ class Study:
     def run_item(self, item: StudyItem) -> dict[str, float]:
         """Run every method without a result on one image (failed ones again); returns
         method -> seconds of those that succeeded. Failures are recorded as ``<stem>.error``."""
-        from seethrough_pgm.keypoints.detector import load_image
-        from seethrough_pgm.schema import load_annotation
-
         todo = [m for m in self.methods if not self.done(m, item.stem)]
         if not todo:
             return {}
@@ -528,9 +509,6 @@ class Study:
         return secs
 
     def _save(self, method: str, item: StudyItem, mockup, seconds: float) -> None:
-        import contextlib
-        from dataclasses import replace
-
         inf = dict(mockup.inference)
         inf["study"] = {"method": method, "seconds": round(float(seconds), 4),
                         "detector": self.detector_name}
@@ -560,8 +538,6 @@ class Study:
         one cache (each result file is written atomically). ``scheduler``: a Dask distributed
         address; the images then run on its workers (one task per image, same cache).
         """
-        from tqdm import tqdm
-
         i, n = shard
         if not (n >= 1 and 0 <= i < n):
             raise ValueError(f"shard must be (i, n) with 0 <= i < n, got {shard}")
@@ -572,8 +548,6 @@ class Study:
             clean_stale_temporaries(self.method_dir(m))
         mine = items[i::n]
         if scheduler is not None:
-            from seethrough_pgm.evaluation.distributed import run_study
-
             res = run_study(self, mine, scheduler, progress=progress, deadline=deadline)
             for m in self.methods:  # what a worker killed on this host was writing
                 clean_stale_temporaries(self.method_dir(m))
@@ -614,9 +588,9 @@ def _companions(method: str, path: Path) -> list[Path]:
 def _shipped_weights(method: str) -> str:
     """``shipped sha256 ...`` of a baseline's shipped files."""
     if method == "detector":
-        from seethrough_pgm.baselines.detector import DEFAULT_WEIGHTS as w
+        w = detector_baseline.DEFAULT_WEIGHTS
     else:
-        from seethrough_pgm.baselines.exemplar import DEFAULT_BANK as w
+        w = exemplar_baseline.DEFAULT_BANK
     if not Path(w).is_file():
         return "shipped (missing)"
     return f"shipped sha256 {_sha(Path(w))}" + "".join(
@@ -624,8 +598,6 @@ def _shipped_weights(method: str) -> str:
 
 
 def _sha(path: Path) -> str:
-    import hashlib
-
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
@@ -647,7 +619,7 @@ def _family(layout: str, held_out: str | None = None) -> str:
     """``"held_out"`` for the dataset's held-out family (default: the package's), else
     ``"in_family"``."""
     if held_out is None:
-        from seethrough_pgm.synth.scenes import HELD_OUT_FAMILY as held_out
+        held_out = synth_scenes.HELD_OUT_FAMILY
     return "held_out" if layout == held_out else "in_family"
 
 
@@ -703,15 +675,6 @@ def evaluate_study(data: str | Path, out: str | Path, methods: Sequence[str],
     "images"}``: selection rounds and those that ended unproven, over the scored images) and
     ``held_out_family``.
     """
-    from tqdm import tqdm
-
-    from seethrough_pgm.evaluation.measures import ObjectTable, object_rows, symmetry_order
-    from seethrough_pgm.evaluation.metrics import SceneObjects
-    from seethrough_pgm.mockup import SceneMockup
-    from seethrough_pgm.schema import Scene, load_annotation
-    from seethrough_pgm.synth.occlusion import box_corners, occlusion_bins, occlusion_of_boxes
-    from seethrough_pgm.visualize import box_corners_3d
-
     out = Path(out)
     items = sorted(load_items(data, None, None), key=lambda it: it.stem)
     dirs = cache_dirs(data, out, methods) if dirs is None else dict(dirs)

@@ -23,6 +23,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
+
+from seethrough_pgm.evaluation.measures import ObjectTable, object_rows
+from seethrough_pgm.evaluation.metrics import SceneObjects
+from seethrough_pgm.evaluation.study import load_items
+from seethrough_pgm.inference.config import InferenceConfig
+from seethrough_pgm.keypoints import KeypointDetector, SimulatedDetector
+from seethrough_pgm.keypoints.detector import load_image
+from seethrough_pgm.objects import ObjectClass
+from seethrough_pgm.pipeline import SeeThrough
+from seethrough_pgm.world.schema import Scene, load_annotation
 
 __all__ = ["SPACE", "TuningResult", "check_split", "tune"]
 
@@ -94,15 +105,6 @@ def tune(data: str | Path, n_scenes: int = 10, n_trials: int = 40, seed: int = 0
             "tuning needs optuna, an optional extra: pip install 'seethrough-pgm[tune]'"
         ) from exc
 
-    from seethrough_pgm.config import InferenceConfig
-    from seethrough_pgm.evaluation.measures import ObjectTable, object_rows
-    from seethrough_pgm.evaluation.metrics import SceneObjects
-    from seethrough_pgm.evaluation.study import load_items
-    from seethrough_pgm.keypoints.detector import load_image
-    from seethrough_pgm.objects import ObjectClass
-    from seethrough_pgm.pipeline import SeeThrough
-    from seethrough_pgm.schema import Scene, load_annotation
-
     split = check_split(data)
     if n_scenes < 1 or n_trials < 1:
         raise ValueError(f"n_scenes and n_trials must be >= 1, got {n_scenes}, {n_trials}")
@@ -111,17 +113,11 @@ def tune(data: str | Path, n_scenes: int = 10, n_trials: int = 40, seed: int = 0
     items = load_items(data, n_scenes, order_seed=None)
     chair = ObjectClass.load("chair")
     if detector == "shipped":
-        from seethrough_pgm.keypoints import KeypointDetector
-
         det = KeypointDetector.load_default()
     elif detector == "simulated":
-        from seethrough_pgm.keypoints import SimulatedDetector
-
         det = SimulatedDetector(seed=1)
     else:
         det = detector
-    from seethrough_pgm.keypoints import SimulatedDetector
-
     scenes = []
     for it in items:
         ann = load_annotation(it.annotation)
@@ -169,8 +165,6 @@ def tune(data: str | Path, n_scenes: int = 10, n_trials: int = 40, seed: int = 0
         first[name] = v
     study.enqueue_trial(first)
     baseline_f1 = None
-    from tqdm import tqdm
-
     bar = tqdm(total=n_trials, desc="tune", unit="trial", disable=not progress)
     for _ in range(n_trials):
         if time_budget_s is not None and time.time() - t_start > time_budget_s and trials:
