@@ -22,19 +22,31 @@ from typing import Any
 
 import numpy as np
 
-from seethrough_pgm.config import InferenceConfig
-from seethrough_pgm.inference import CandidateBlock, InferenceResult, infer
+import solvers
+from seethrough_pgm.camera import Camera
+from seethrough_pgm.candidates import (
+    CandidateConfig,
+    Candidates,
+    generate_candidates,
+    refine_candidates,
+)
+from seethrough_pgm.inference import InferenceConfig, InferenceResult, infer
+from seethrough_pgm.keypoints import Heatmaps, peaks
+from seethrough_pgm.keypoints.detector import KeypointDetector, as_rgb_uint8
+from seethrough_pgm.keypoints.protocol import Detector, detector_sigma
 from seethrough_pgm.mockup import MockupObject, SceneMockup
+from seethrough_pgm.objects import ObjectClass
+from seethrough_pgm.prior import relative_pose
+from seethrough_pgm.schema import Pose
 
 __all__ = ["PriorDensity", "SeeThrough", "block_from_candidates", "scaled_camera",
            "scaled_candidates", "scaled_stage", "stack_heatmaps"]
 
 
-def block_from_candidates(c) -> CandidateBlock:
-    """A :class:`~seethrough_pgm.inference.CandidateBlock` viewing ``candidates.Candidates``."""
-    cls = str(c.cls[0]) if len(c) else ""
-    return CandidateBlock(cls, c.poses, c.p, c.keypoints_3d,
-                          np.where(np.isfinite(c.L), c.L, c.L_init), source=c)
+def block_from_candidates(c: Candidates) -> Candidates:
+    """The candidates themselves: inference takes :class:`~seethrough_pgm.candidates.Candidates`
+    as they are (the old ``CandidateBlock`` view is gone; kept for users' code)."""
+    return c
 
 
 class PriorDensity:
@@ -60,8 +72,6 @@ class PriorDensity:
 
 def _pair_log_density(prior, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """log density of object b's pose relative to object a (poses ``(x, z, theta, s)``)."""
-    from seethrough_pgm.prior import relative_pose
-
     return np.asarray(prior.score_samples(relative_pose(a, b)), float)
 
 
@@ -77,14 +87,22 @@ class SeeThrough:
     ----------
     object_classes : sequence of ObjectClass or str
         Classes to find (default: the shipped chair class).
-    detector : object
-        Anything with ``heatmaps(image) -> Heatmaps`` and ``peaks(heatmaps, threshold,
-        nms_radius)``; default: the shipped ``KeypointDetector``.
+    detector : Detector, optional
+        Anything with ``heatmaps(image) -> Heatmaps``
+        (:class:`seethrough_pgm.keypoints.protocol.Detector`; its optional ``peaks`` and
+        ``sigma`` / ``sigma_map`` are documented there); default: the shipped
+        ``KeypointDetector``, loaded on first use (not by the constructor: a pipeline fed
+        heatmaps with ``config.sigma``, ``tau_m`` and ``nms_radius`` set never loads it).
     priors : mapping, optional
         ``(class_a, class_b) -> PairPrior`` (prior with class_a as frame); default: the classes'
         own ``pair_priors``.
-    solver : str, optional
-        MAP solver name; overrides ``config.solver``.
+    solver : str or solvers.Solver, optional
+        The MAP solver: a registered name (its parameters from ``solver_params``, else the
+        config's where the solver takes them) or a configured ``solvers.Solver`` object, used
+        as it is; either overrides ``config.solver`` (the config records the object's name and
+        ``get_params()``).
+    solver_params : mapping, optional
+        With a solver name: its keyword hyper-parameters (replace ``config.solver_params``).
     config : InferenceConfig, optional
     candidate_config : candidates.CandidateConfig, optional
         Base of the candidate stage's config (default its defaults); ``config.candidates``
@@ -96,18 +114,27 @@ class SeeThrough:
         object_classes: Sequence[Any] | None = None,
         detector: Any = None,
         priors: Mapping | None = None,
-        solver: str | None = None,
+        solver: str | solvers.Solver | None = None,
         config: InferenceConfig | None = None,
-        candidate_config: Any = None,
+        candidate_config: CandidateConfig | None = None,
+        solver_params: Mapping[str, Any] | None = None,
     ) -> None:
-        from seethrough_pgm.objects import ObjectClass
-
         config = config or InferenceConfig.load_default()
-        if solver is not None:
-            config = config.replace(solver=solver)
-        import solvers
-
-        if config.solver not in solvers.registered():
+        self.solver: solvers.Solver | None = None
+        if isinstance(solver, solvers.Solver):
+            if solver_params is not None:
+                raise ValueError("solver_params go with a solver name, not a Solver object")
+            self.solver = solver
+            config = config.replace(solver=solver.name or type(solver).__name__,
+                                    solver_params=solver.get_params())
+        elif solver is not None or solver_params is not None:
+            ch: dict[str, Any] = {}
+            if solver is not None:
+                ch["solver"] = solver
+            if solver_params is not None:
+                ch["solver_params"] = dict(solver_params)
+            config = config.replace(**ch)
+        if self.solver is None and config.solver not in solvers.registered():
             raise ValueError(f"unknown solver {config.solver!r}; registered: {solvers.registered()}")
         self.config = config
         classes = []
@@ -116,11 +143,7 @@ class SeeThrough:
         if len({c.name for c in classes}) != len(classes):
             raise ValueError(f"object classes repeat a name: {[c.name for c in classes]}")
         self.object_classes = tuple(classes)
-        if detector is None:
-            from seethrough_pgm.keypoints import KeypointDetector
-
-            detector = KeypointDetector.load_default()
-        self.detector = detector
+        self._detector = detector
         raw = {}
         if priors is None:
             names = {c.name for c in classes}
@@ -139,9 +162,18 @@ class SeeThrough:
                 continue
             self.priors[(a, b)] = PriorDensity(p, raw.get((b, a)) if a != b else None) \
                 if a == b or (b, a) in raw else _OneWay(p)
-        from seethrough_pgm.candidates import CandidateConfig
-
         self.candidate_config = config.candidate_config(candidate_config or CandidateConfig())
+
+    @property
+    def detector(self) -> Detector:
+        """The detector (the shipped ``KeypointDetector`` is loaded here, on first use)."""
+        if self._detector is None:
+            self._detector = KeypointDetector.load_default()
+        return self._detector
+
+    @detector.setter
+    def detector(self, value: Detector) -> None:
+        self._detector = value
 
     # ------------------------------------------------------------------ stages
     def _channels(self, hm, obj):
@@ -152,11 +184,7 @@ class SeeThrough:
     def _sigma(self, hm) -> float:
         if self.config.sigma is not None:
             return float(self.config.sigma)
-        if hasattr(self.detector, "sigma"):  # the simulated detector states it in image pixels
-            return float(self.detector.sigma)
-        meta = getattr(self.detector, "meta", {}) or {}
-        s_map = float(meta.get("sigma", getattr(self.detector, "sigma_map", 1.0)))
-        return s_map / (0.5 * (hm.scale[0] + hm.scale[1]))
+        return detector_sigma(self.detector, hm)
 
     def _peaks(self, hm):
         kw = {}
@@ -164,10 +192,11 @@ class SeeThrough:
             kw["threshold"] = self.config.tau_m
         if self.config.nms_radius is not None:
             kw["nms_radius"] = self.config.nms_radius
+        if self._detector is None and len(kw) == 2:
+            # the shipped detector's peaks with both given are these: no need to load it
+            return peaks(hm, kw["threshold"], kw["nms_radius"])
         if hasattr(self.detector, "peaks"):
             return self.detector.peaks(hm, **kw)
-        from seethrough_pgm.keypoints import peaks
-
         return peaks(hm, kw.get("threshold", 0.3), kw.get("nms_radius", 8.0 * hm.image_size[0] / 320))
 
     def predict(self, image, camera, *, return_details: bool = False,
@@ -190,8 +219,6 @@ class SeeThrough:
         ValueError
             For a bad image, or image and camera sizes that disagree.
         """
-        from seethrough_pgm.keypoints.detector import as_rgb_uint8
-
         img = as_rgb_uint8(image)
         H, W = img.shape[:2]
         if (W, H) != tuple(camera.size):
@@ -237,8 +264,6 @@ class SeeThrough:
         Returns a dict with ``heatmaps``, ``peaks``, ``candidates`` (class -> value) and
         ``timings``.
         """
-        from seethrough_pgm.candidates import generate_candidates
-
         hm_all = heatmaps
         if tuple(hm_all.image_size) != tuple(camera.size):
             raise ValueError(f"heatmaps are for a {hm_all.image_size[0]}x{hm_all.image_size[1]} image "
@@ -332,32 +357,25 @@ class SeeThrough:
         return res, cam_k, height
 
     def _infer(self, stage: dict, camera, cfg, keep_graphs: bool) -> InferenceResult:
-        from seethrough_pgm.candidates import Candidates, refine_candidates
-
         hms, cands = stage["heatmaps"], stage["candidates"]
-        blocks = {}
-        for obj in self.object_classes:
-            b = block_from_candidates(cands[obj.name])
-            blocks[obj.name] = CandidateBlock(obj.name, b.poses, b.shapes, b.keypoints, b.losses,
-                                              source=cands[obj.name])
 
         def make_refit(obj):
-            def refit(block: CandidateBlock, fixed: Sequence[CandidateBlock]) -> CandidateBlock:
-                srcs = [f.source for f in fixed if f.source is not None and f.cls in obj.pair_priors]
-                if not srcs or block.source is None:
-                    return block
-                new = refine_candidates(obj, camera, hms[obj.name], block.source,
-                                        self.candidate_config, fixed=Candidates.concatenate(srcs),
-                                        priors=obj.pair_priors, filter=False)
-                nb = block_from_candidates(new)
-                return CandidateBlock(obj.name, nb.poses, nb.shapes, nb.keypoints, nb.losses,
-                                      source=new)
+            def refit(rows: Candidates, fixed: Sequence[Candidates]) -> Candidates:
+                fx = [f for f in fixed if len(f) and f.name in obj.pair_priors]
+                if not fx:
+                    return rows
+                return refine_candidates(obj, camera, hms[obj.name], rows, self.candidate_config,
+                                         fixed=Candidates.concatenate(fx), priors=obj.pair_priors,
+                                         filter=False)
             return refit
 
         sig = {n: self._sigma(hms[n]) for n in hms}
-        return infer(blocks, hms, camera, self.priors, cfg, sigma=sig,
-                     refit={o.name: make_refit(o) for o in self.object_classes},
-                     keep_graphs=keep_graphs)
+        # a configured Solver object solves as it is, unless a call's config names another
+        solver = self.solver if self.solver is not None and cfg.solver == self.config.solver \
+            and cfg.solver_params == self.config.solver_params else None
+        return infer({o.name: cands[o.name] for o in self.object_classes}, hms, camera, self.priors,
+                     cfg, sigma=sig, refit={o.name: make_refit(o) for o in self.object_classes},
+                     keep_graphs=keep_graphs, solver=solver)
 
     def _mockup(self, res: InferenceResult, camera, cfg, n_cands) -> SceneMockup:
         objs = []
@@ -367,7 +385,7 @@ class SeeThrough:
             if len(b) == 0:
                 continue
             tpl = obj.template
-            idx, _ = tpl.nearest(b.shapes[:, : obj.n_shape])
+            idx, _ = tpl.nearest(b.p[:, : obj.n_shape])
             ids = tpl.database_ids_ if getattr(tpl, "database_ids_", None) else obj.model_ids
             for i in range(len(b)):
                 x, z, th, s = b.poses[i]
@@ -375,8 +393,8 @@ class SeeThrough:
                 dims = (2 * box[2] / s, (box[6] - box[5]) / s, 2 * box[3] / s)
                 objs.append(MockupObject(
                     cls=name, pose=_pose(x, z, th, s), dims=dims, model_id=str(ids[int(idx[i])]),
-                    score=float(res.scores[ci][i]), shape=tuple(b.shapes[i, : obj.n_shape]),
-                    box=box, iteration=int(res.iteration[ci][i]), keypoints_3d=b.keypoints[i],
+                    score=float(res.scores[ci][i]), shape=tuple(b.p[i, : obj.n_shape]),
+                    box=box, iteration=int(res.iteration[ci][i]), keypoints_3d=b.keypoints_3d[i],
                     energy=float(res.energies[ci][i]),
                 ))
         info = {
@@ -402,8 +420,6 @@ class _OneWay:
 def scaled_camera(camera, k: float):
     """The camera of the world scaled by ``k`` about its origin: same image of a ``k``-times
     larger scene, eye height ``k`` times the camera's."""
-    from seethrough_pgm.camera import Camera
-
     if k == 1.0:
         return camera
     return Camera(camera.width, camera.height, camera.K, camera.R, np.asarray(camera.t) * k)
@@ -426,8 +442,6 @@ def scaled_stage(stage: dict, k: float) -> dict:
 
 
 def _pose(x, z, th, s):
-    from seethrough_pgm.schema import Pose
-
     return Pose(float(x), float(z), float(th), float(s))
 
 
@@ -437,8 +451,6 @@ def stack_heatmaps(items: Sequence[Any]):
     Each item's channels keep their class (``classes``; an item without classes must name
     its class through a ``cls`` attribute of the producer, passed as ``(heatmaps, cls)``).
     """
-    from seethrough_pgm.keypoints import Heatmaps
-
     maps, chans, classes = [], [], []
     first = None
     for it in items:

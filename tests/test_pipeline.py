@@ -10,7 +10,7 @@ from seethrough_pgm.candidates import CandidateConfig
 from seethrough_pgm.config import InferenceConfig
 from seethrough_pgm.evaluation import SceneObjects, box_from_points, scene_measures
 from seethrough_pgm.geometry import object_to_world
-from seethrough_pgm.keypoints import SimulatedDetector
+from seethrough_pgm.keypoints import Heatmaps, SimulatedDetector
 from seethrough_pgm.mockup import SceneMockup
 from seethrough_pgm.objects import TABLE_KEYPOINTS, ObjectClass
 from seethrough_pgm.pipeline import SeeThrough, stack_heatmaps
@@ -146,3 +146,88 @@ def test_eye_height_estimated_from_the_selected_chairs(chair):
     assert np.median([o.pose.s for o in m.objects]) == pytest.approx(1.0, rel=0.1)
     fixed = st.predict_heatmaps(hm, guess)
     assert fixed.inference["eye_height"] == {"value": 1.8, "source": "given"}
+
+
+# ---------------------------------------------------------------- issue 17: the public API
+def _row(chair):
+    poses = np.array([[-0.6, 3.0, 0.0, 1.0], [0.0, 3.0, 0.0, 1.0], [0.6, 3.0, 0.0, 1.0]])
+    kp, _ = _truth(chair, poses)
+    sim = SimulatedDetector(seed=0, false_positives=0.2)
+    return sim, sim.from_points(CAM.project(kp), np.zeros((3, 8), int), np.zeros(3), (320, 240), seed=1)
+
+
+def test_no_detector_io_in_the_constructor(chair, monkeypatch):
+    import seethrough_pgm.pipeline as P
+
+    loads = []
+
+    def fake_load(*a, **k):
+        loads.append(1)
+        return SimulatedDetector(seed=0)
+
+    monkeypatch.setattr(P.KeypointDetector, "load_default", staticmethod(fake_load))
+    st = SeeThrough([chair], candidate_config=FAST)
+    assert loads == []
+    # heatmaps given, sigma, tau_m and nms_radius in the config: the detector is never needed
+    _, hm = _row(chair)
+    st2 = SeeThrough([chair], candidate_config=FAST,
+                     config=InferenceConfig(sigma=4.0, nms_radius=8.0, iterations=1))
+    assert len(st2.predict_heatmaps(hm, CAM)) >= 1 and loads == []
+    assert isinstance(st.detector, SimulatedDetector) and loads == [1]  # loaded on first use
+    st.detector  # noqa: B018  (once)
+    assert loads == [1]
+
+
+def test_solver_as_a_name_or_a_configured_object(chair):
+    import solvers
+
+    sim, hm = _row(chair)
+    cfg = InferenceConfig(iterations=1)
+    by_name = SeeThrough([chair], detector=sim, config=cfg, candidate_config=FAST, solver="cpsat",
+                         solver_params={"time_limit": 60.0, "num_workers": 1})
+    assert dict(by_name.config.solver_params) == {"time_limit": 60.0, "num_workers": 1}
+    obj = solvers.get("cpsat")(time_limit=60.0, num_workers=1)
+    by_obj = SeeThrough([chair], detector=sim, config=cfg, candidate_config=FAST, solver=obj)
+    assert by_obj.solver is obj and by_obj.config.solver == "cpsat"
+    assert by_obj.config.solver_params == obj.get_params()
+    a, b = by_name.predict_heatmaps(hm, CAM), by_obj.predict_heatmaps(hm, CAM)
+    assert [o.pose for o in a.objects] == [o.pose for o in b.objects]
+    assert a.inference["rounds"][0]["status"] == b.inference["rounds"][0]["status"] == "OPTIMAL"
+    with pytest.raises(ValueError, match="solver_params"):
+        SeeThrough([chair], detector=sim, solver=obj, solver_params={"time_limit": 1.0})
+
+
+def test_detector_protocol_and_sigma():
+    from seethrough_pgm.keypoints.protocol import DEFAULT_SIGMA_MAP, Detector, detector_sigma
+
+    sim = SimulatedDetector(seed=0, sigma=3.5)
+    assert isinstance(sim, Detector) and not isinstance(object(), Detector)
+    hm = sim.from_points(np.full((0, 8, 2), np.nan), np.zeros((0, 8), int), np.zeros(0), (320, 240))
+    assert detector_sigma(sim, hm) == 3.5  # image pixels, as stated
+
+    class MapSigma:
+        sigma_map = 2.0
+
+        def heatmaps(self, image): ...
+
+    class Nothing:
+        def heatmaps(self, image): ...
+
+    half = Heatmaps(np.zeros((1, 120, 160), np.float32), ("a",), (320, 240), stride=2,
+                    scale=(0.5, 0.5), offset=(0.0, 0.0))
+    assert detector_sigma(MapSigma(), half) == 4.0
+    assert detector_sigma(Nothing(), half) == DEFAULT_SIGMA_MAP / 0.5
+
+
+def test_pipeline_hands_candidates_to_inference_as_they_are(chair):
+    from seethrough_pgm.candidates import Candidates
+    from seethrough_pgm.pipeline import block_from_candidates
+
+    sim, hm = _row(chair)
+    st = SeeThrough([chair], detector=sim, config=InferenceConfig(iterations=2), candidate_config=FAST)
+    m, det = st.predict_heatmaps(hm, CAM, return_details=True)
+    c = det["candidates"]["chair"]
+    assert block_from_candidates(c) is c
+    sel = det["result"].selected[0]
+    assert isinstance(sel, Candidates) and len(sel) == len(m.objects)
+    np.testing.assert_array_equal(np.array([o.box for o in m.objects]), sel.boxes)
