@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from seethrough_pgm import camera as camera_mod
-from seethrough_pgm import geometry
-from seethrough_pgm.camera import Camera
-from seethrough_pgm.schema import SchemaError
+from seethrough_pgm.world import camera as camera_mod
+from seethrough_pgm.world import geometry
+from seethrough_pgm.world.camera import Camera
+from seethrough_pgm.world.schema import SchemaError
 
 
 def test_all_exports():
@@ -163,3 +163,19 @@ def test_non_finite_angles_and_positions_refused(name):
     if name != "height_m":
         with pytest.raises(ValueError, match=f"{name} must be finite"):
             Camera.from_intrinsics(K, 320, 240, **{name: float("inf")})
+
+
+@pytest.mark.parametrize("old, new", [
+    ("seethrough_pgm.camera", "seethrough_pgm.world.camera"),
+    ("seethrough_pgm.geometry", "seethrough_pgm.world.geometry"),
+    ("seethrough_pgm.schema", "seethrough_pgm.world.schema"),
+    ("seethrough_pgm.mockup", "seethrough_pgm.world.mockup"),
+    ("seethrough_pgm.visualize", "seethrough_pgm.world.visualize"),
+    ("seethrough_pgm.evaluation.boxes", "seethrough_pgm.world.boxes"),
+])
+def test_old_world_paths_are_the_new_modules(old, new):
+    import importlib
+
+    mod = importlib.import_module(old)
+    assert mod is importlib.import_module(new)
+    assert all(hasattr(mod, n) for n in mod.__all__)

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from seethrough_pgm.camera import Camera
 from seethrough_pgm.config import InferenceConfig
-from seethrough_pgm.mockup import MockupObject, SceneMockup
-from seethrough_pgm.schema import Pose, SchemaError, load_mockup
+from seethrough_pgm.world.camera import Camera
+from seethrough_pgm.world.mockup import MockupObject, SceneMockup
+from seethrough_pgm.world.schema import Pose, SchemaError, load_mockup
 
 
 def _mockup():
@@ -124,11 +124,11 @@ def test_config_file_errors(tmp_path):
 def test_export_mesh_places_deformed_models(tmp_path):
     import trimesh
 
-    from seethrough_pgm.evaluation import box_from_points
     from seethrough_pgm.export import deform_to_keypoints, export_mesh
-    from seethrough_pgm.geometry import object_to_world
     from seethrough_pgm.objects import CHAIR_KEYPOINTS
-    from seethrough_pgm.synth.models import generate_model
+    from seethrough_pgm.objects.models import generate_model
+    from seethrough_pgm.world.boxes import box_from_points
+    from seethrough_pgm.world.geometry import object_to_world
 
     m = generate_model("chair", 5, style="four_leg_open")
     kp = m.keypoints_of(CHAIR_KEYPOINTS)
@@ -154,8 +154,8 @@ def test_export_mesh_places_deformed_models(tmp_path):
 def test_pose_and_dims_describe_the_box():
     """The schema box of pose/dims is the mockup's box (the pipeline's keypoint box is not
     centred on the template origin; that origin is kept as template_pose)."""
-    from seethrough_pgm.evaluation import SceneObjects
-    from seethrough_pgm.evaluation.boxes import box_from_points
+    from seethrough_pgm.world.boxes import box_from_points
+    from seethrough_pgm.world.scene_objects import SceneObjects
 
     box = np.array([0.512, 3.011, 0.24, 0.26, 0.3, 0.0, 0.91])
     o = MockupObject("chair", Pose(0.5, 3.0, 0.3, 1.05), (0.5, 0.9, 0.5), "m", 0.9, box=box)
@@ -184,9 +184,9 @@ def test_pose_and_dims_describe_the_box():
 def test_pipeline_mockups_pose_box_agree(tmp_path):
     """Whoever builds them (pipeline, detector baseline), mockup objects' schema boxes are
     their boxes."""
-    from seethrough_pgm.evaluation.boxes import box_from_points
     from seethrough_pgm.evaluation.study import Study
     from seethrough_pgm.synth.dataset import write_dataset
+    from seethrough_pgm.world.boxes import box_from_points
 
     write_dataset(tmp_path / "d", 2, seed=3, size=(160, 120), split="test", progress=False)
     st = Study(tmp_path / "d", tmp_path / "r", ["single-iteration"], detector="simulated")

@@ -6,9 +6,7 @@ import numpy as np
 import pytest
 
 from seethrough_pgm import objects as O
-from seethrough_pgm.camera import Camera
 from seethrough_pgm.candidates import generate_candidates
-from seethrough_pgm.geometry import object_to_world
 from seethrough_pgm.objects import (
     CHAIR_KEYPOINTS,
     TABLE_KEYPOINTS,
@@ -16,6 +14,8 @@ from seethrough_pgm.objects import (
     chair_class,
     table_class,
 )
+from seethrough_pgm.world.camera import Camera
+from seethrough_pgm.world.geometry import object_to_world
 
 
 def test_all():
@@ -90,7 +90,7 @@ def test_from_models_and_priors():
     models = base + 0.02 * rng.normal(size=(30, 3, 3))
     c = ObjectClass.from_models("stool", ["foot_left", "foot_right", "top"], models)
     assert c.symmetry == ((0, 1),) and c.channels == c.keypoint_names
-    from seethrough_pgm.prior import PairPrior
+    from seethrough_pgm.objects.prior import PairPrior
 
     X = np.c_[rng.normal(0.6, 0.05, (50, 1)), rng.normal(0, 0.05, (50, 2))]
     c2 = c.with_prior("stool", PairPrior(1).fit(X))
@@ -112,3 +112,36 @@ def test_bad_input():
         ObjectClass.load("no_such_class")
     with pytest.raises(ValueError, match="unknown template source"):
         chair_class("bogus")
+
+
+def test_azimuth_symmetry_is_a_field():
+    import dataclasses
+
+    assert (O.AZIMUTH_SYMMETRY["chair"], O.AZIMUTH_SYMMETRY["table"]) == (1, 2)
+    assert chair_class(priors=False).azimuth_symmetry == 1
+    assert table_class(priors=False).azimuth_symmetry == 2
+    assert ObjectClass.load("table", priors=False).azimuth_symmetry == 2
+    rng = np.random.default_rng(0)
+    models = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]]) + 0.05 * rng.normal(size=(10, 3, 3))
+    names = ["a_left", "a_right", "top"]
+    assert ObjectClass.from_models("thing", names, models).azimuth_symmetry == 1  # not shipped: none
+    assert ObjectClass.from_models("table", names, models).azimuth_symmetry == 2  # the shipped default
+    square = ObjectClass.from_models("stool", names, models, azimuth_symmetry=4)
+    assert square.azimuth_symmetry == 4 and square.refit_template(0.9).azimuth_symmetry == 4
+    assert dataclasses.replace(square, name="chair").azimuth_symmetry == 4  # data, not the name
+    for bad in (0, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="azimuth_symmetry"):
+            ObjectClass.from_models("thing", names, models, azimuth_symmetry=bad)
+
+
+@pytest.mark.parametrize("old, new", [
+    ("seethrough_pgm.template", "seethrough_pgm.objects.template"),
+    ("seethrough_pgm.prior", "seethrough_pgm.objects.prior"),
+    ("seethrough_pgm.synth.models", "seethrough_pgm.objects.models"),
+])
+def test_old_object_paths_are_the_new_modules(old, new):
+    import importlib
+
+    mod = importlib.import_module(old)
+    assert mod is importlib.import_module(new)
+    assert all(hasattr(mod, n) for n in mod.__all__)

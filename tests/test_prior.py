@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
-from seethrough_pgm import prior as P
-from seethrough_pgm.prior import PairPrior, relative_pose, relative_poses, wrap
+from seethrough_pgm.objects import prior as P
+from seethrough_pgm.objects.prior import PairPrior, relative_pose, relative_poses, wrap
 
 
 def _data(n=400, seed=0):

@@ -1,4 +1,4 @@
-"""Tests for seethrough_pgm.schema: round trips and errors naming the field."""
+"""Tests for seethrough_pgm.world.schema: round trips and errors naming the field."""
 
 from __future__ import annotations
 
@@ -8,8 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from seethrough_pgm import schema
-from seethrough_pgm.schema import (
+from seethrough_pgm.synth.render import sample_image
+from seethrough_pgm.world import schema
+from seethrough_pgm.world.schema import (
     Annotation,
     Mockup,
     Pose,
@@ -24,7 +25,6 @@ from seethrough_pgm.schema import (
     load_scene,
     save_json,
 )
-from seethrough_pgm.synth.render import sample_image
 
 
 def _scene() -> Scene:
@@ -197,3 +197,13 @@ def test_load_json_size_cap(tmp_path, monkeypatch):
     (tmp_path / "big.json").write_text(json.dumps(_scene_doc(5)))
     with pytest.raises(SchemaError, match="JSON documents may be at most"):
         schema.load_json(tmp_path / "big.json")
+
+
+def test_field_readers_are_shared_with_the_camera():
+    from seethrough_pgm.world import camera, readers
+
+    for n in readers.__all__:
+        assert getattr(schema, n) is getattr(readers, n)
+    assert camera.SchemaError is SchemaError
+    with pytest.raises(SchemaError, match=r"camera\.width"):
+        camera.Camera.from_dict({"width": "a", "height": 2, "K": [], "R": [], "t": []})

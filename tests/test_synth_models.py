@@ -1,12 +1,12 @@
-"""Tests for seethrough_pgm.synth.models and the KeypointNet calibration."""
+"""Tests for seethrough_pgm.objects.models (old path seethrough_pgm.synth.models) and the KeypointNet calibration."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from seethrough_pgm.synth import models
-from seethrough_pgm.synth.models import (
+from seethrough_pgm.objects import models
+from seethrough_pgm.objects.models import (
     CHAIR8,
     CHAIR_KEYPOINTS,
     STYLES,

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from seethrough_pgm import template as T
-from seethrough_pgm.template import DeformableTemplate, load_keypointnet_chairs
+from seethrough_pgm.objects import template as T
+from seethrough_pgm.objects.template import DeformableTemplate, load_keypointnet_chairs
 
 
 def _models(n=60, seed=0):
