@@ -13,10 +13,12 @@ __all__ = ["CandidateConfig"]
 class CandidateConfig:
     """Hyper-parameters of candidate generation (defaults are the shipped pipeline's).
 
+    Why each default is what it is (measurements, failure cases): ``docs/candidates_notes.md``.
+
     Attributes
     ----------
     alpha1, alpha2 : float
-        Weights of ``(s - 1)^2`` and ``|p|^2`` (paper: 1 and 1).
+        Weights of ``(s - 1)^2`` and ``|p|^2`` in both losses (paper: 1 and 1).
     n_starts : int
         Azimuth starts per pair (evenly spaced over 360 degrees).
     init_iters, refine_iters : int
@@ -31,94 +33,56 @@ class CandidateConfig:
     blur : tuple of float
         Refinement levels: Gaussian blur sigma of the maps in map pixels (0 = raw maps).
     tau_u : float or None
-        Keep candidates with ``L < tau_u``; ``None`` means ``K - 1.5`` (at least about two
-        keypoints' worth of agreement beyond a bare pair's).
+        Keep candidates with ``L < tau_u``; ``None``: ``K - 1.5`` (:meth:`tau`).
     merge_m, merge_deg : float
         Near-duplicates (closer than both) are merged, keeping the lower ``L``.
     max_candidates : int
-        Cap per image and class (default 150; which ones: ``cap_explain_px`` and ``cap_rule``).
+        Cap per image and class (which ones: ``cap_explain_px`` and ``cap_rule``).
     max_peaks : int
         At most this many peaks per channel enter the pairs (the strongest).
     chunk : int
         Problems per batched solve (memory bound).
+    threads : int
+        torch threads during the solves (restored afterwards).
+    pair_gate_m : float or None
+        Skip a pair whose two rays meet the floor farther apart than the model database allows
+        plus this slack (metres); ``None`` fits every pair (the paper's).
     refine_max_step : (float, float, float, float)
         Largest refinement step per iteration: translation (m), azimuth (degrees), scale,
-        shape (standard deviations). Keeps the refinement local: maps are flat away from
-        peaks, and unbounded Gauss-Newton steps jump onto neighbouring objects' keypoints.
+        shape (standard deviations).
     refine_radius : (float, float) or None
-        The refinement is local: x and z stay within this many metres, theta within this many
-        degrees of the pair fit (box-constrained LM). In dense rows of chairs the paper's L has
-        better minima on "phantom" chairs assembled from neighbours' keypoints, and an unbounded
-        refinement can walk there. ``None`` (default, the paper's): unbounded; on the synthetic
-        test split a (0.25 m, 20 deg) box did not raise recall.
-    pair_gate_m : float or None
-        Skip a pair before solving when the floor distance between its two keypoints' rays
-        (each met at its template height) exceeds the largest distance between those two
-        keypoints in the model database by more than this (metres); ``None`` fits every pair,
-        as the paper does. A speed gate: it only drops pairs two keypoints of one object cannot
-        form (the slack covers height and scale errors of the ray intersection).
+        Box of the refinement around the pair fit: x and z within this many metres, theta within
+        this many degrees; ``None`` (the paper's): unbounded.
     depth_scales : tuple of float
-        Depth hypotheses for pairs of *raised* keypoints (both template heights above
-        ``floor_height_m``): two points at similar heights fix the depth only through the
-        object's height, and the regulariser keeps the mean one. Every kept minimum of such a
-        pair is re-solved with its scale locked at each factor times the free fit's (and the
-        floor position started along the camera ray at the matching depth); the refinement
-        keeps those scales locked, so each stays a distinct hypothesis along the ambiguity.
-        ``()`` (the paper's): none; default 0.75-1.3 (procedural and real chairs' back heights
-        differ from the template's by up to about +-30%). Pairs with a floor-contact keypoint
-        (leg bottoms) need none: the ground plane pins their depth.
-    depth_step_m : float or None
-        Densify the depth hypotheses within the range of ``depth_scales`` so that neighbouring
-        ones lie at most this far apart on the floor (default 0.12 m, under the 0.15 m a
-        candidate may be off): a 5% scale step moves a chair's back top 0.25 m at 4 m but its
-        seat 0.08 m. ``None``: ``depth_scales`` only.
-    depth_max_hypotheses : int
-        At most about this many depth hypotheses per pair minimum.
-    vertical_pair_m : float or None
-        Pairs whose two template keypoints are closer than this horizontally (one above the
-        other: a seat corner and the leg below it) leave the azimuth free, so they start from
-        ``vertical_starts`` azimuths instead of ``n_starts`` (default 0.1 m; ``None``: off).
-    vertical_starts : int
-        Azimuth starts of those pairs (rounded up to a multiple of ``n_starts``; 24: 15 degrees apart).
-    keep_unrefined : bool
-        Let the unrefined pair fits (their ``L`` evaluated on the maps) compete with the refined
-        ones in the filter, merge and cap.
+        Depth hypotheses of pairs of raised keypoints: each kept minimum re-solved with its
+        scale locked at each factor times the free fit's; ``()`` (the paper's): none.
     floor_height_m : float
         Keypoints whose template height is at most this (metres) touch the floor.
     cap_explain_px : float or None
-        How the cap chooses. ``None`` (the paper's): the lowest ``L``. A radius in image
-        pixels (default 6, for the 320x240 synthetic images and maps of sigma 3-4 px):
-        a candidate's *matched peaks* are the peaks within this radius of its projected
-        keypoints (same type); candidates whose matched peaks are a strict subset of a
-        better candidate's (shifted copies of a well-seen object, explaining nothing new)
-        are ranked after all others, then the cap is filled by ``L``. Without it, objects
-        showing few keypoints (high ``L``: few maps agree) lose every slot in crowded images.
+        How the cap chooses: ``None`` (the paper's) the lowest ``L``; a radius in image pixels
+        within which a candidate's keypoints match peaks, for ``cap_rule``.
+    depth_step_m : float or None
+        Densify the depth hypotheses so that neighbouring ones lie at most this far apart on
+        the floor; ``None``: ``depth_scales`` only.
+    depth_max_hypotheses : int
+        At most about this many depth hypotheses per pair minimum.
+    vertical_pair_m : float or None
+        Pairs whose template keypoints are horizontally closer than this start from
+        ``vertical_starts`` azimuths; ``None``: off.
+    vertical_starts : int
+        Azimuth starts of those pairs (rounded up to a multiple of ``n_starts``).
+    keep_unrefined : bool
+        Let the unrefined pair fits compete with the refined ones in the filter, merge and cap.
+    cap_rule : {"coverage", "explain"}
+        With ``cap_explain_px``: ``"coverage"`` ranks a candidate by its best rank among the
+        candidates matching one of its peaks, then by ``L``; ``"explain"`` ranks candidates
+        whose matched peaks a better one covers last.
     azimuth_offsets_deg : tuple of float
-        Opt-in azimuth hypotheses (default ``()``: off) for pairs of raised keypoints at
-        near-equal template heights (both above ``floor_height_m``, heights within
-        ``azimuth_equal_height_m``: the two back-top or the two front seat corners). With the
-        width free, such a pair's azimuth trades against the object's width (foreshortening),
-        and ``alpha_2 |p|^2`` pulls the width to the mean, so the fitted azimuth can be off by
-        tens of degrees. For two points at one height the rays fix the azimuth whatever the
-        height (scaling about the camera keeps the segment's direction): every kept minimum
-        and depth hypothesis of such a pair is re-solved with its azimuth locked at that
-        geometric azimuth plus each offset (degrees; ``(0,)``: the geometric one only), started
-        with both keypoints on their rays at the hypothesis's height and only the shape free
-        in the pair fit; the refinement frees the translation and keeps the azimuth (and a
-        depth hypothesis's scale) locked. Recall-oriented, more candidates and time: part of
-        :meth:`high_recall` (recall 0.958 at a cap of 600, docs/candidates.md).
+        Opt-in azimuth hypotheses for raised pairs at near-equal template heights: re-solves
+        with the azimuth locked at the rays' geometric azimuth plus each offset (degrees);
+        ``()``: off (part of :meth:`high_recall`).
     azimuth_equal_height_m : float
         Template height difference (metres) below which a raised pair gets azimuth hypotheses.
-    cap_rule : {"coverage", "explain"}
-        With ``cap_explain_px``: ``"explain"`` ranks explained-away candidates last (above);
-        ``"coverage"`` (default) ranks each candidate by its best rank among the candidates
-        matching one of its peaks (0: the lowest-``L`` explanation of some peak), then by ``L``,
-        so every peak gets its best few explanations before any peak gets many. A chair seen by
-        two keypoints whose peaks a phantom (those two plus a neighbour's) explains better is
-        ranked last by ``"explain"``; ``"coverage"`` keeps it once its peaks' ranks come up.
-    threads : int
-        torch threads during the solves (restored afterwards). The batches are many tiny
-        systems: on a shared 2-core machine one thread was measured 16x faster than two.
     """
 
     alpha1: float = 1.0
@@ -215,12 +179,8 @@ class CandidateConfig:
         depth hypotheses over 0.6-1.45 (:attr:`ALL_SIZES_DEPTH_SCALES`); ``changes`` override
         any field. Opt-in; the defaults are unchanged.
 
-        Why: the pair fit's image residual is tiny in its units (pixels / width, squared: a
-        3 px miss costs 1e-4), so ``alpha1 (s - 1)^2`` (0.09 at s = 0.7) decides the scale of a
-        two-keypoint fit, which lands near 1 and misses the chair, or is dropped by
-        ``max_init_rms``; raised pairs then look for it along depth hypotheses that reach only
-        0.75x the (biased) free fit. ``benchmarks/chair_scale.py`` measures it
-        (docs/candidates.md, "Chairs of every size").
+        Why the defaults miss such chairs: ``docs/candidates_notes.md``; ``benchmarks/chair_scale.py``
+        measures it (docs/candidates.md, "Chairs of every size").
         """
         kw: dict[str, Any] = {"alpha1": 0.1, "depth_scales": cls.ALL_SIZES_DEPTH_SCALES}
         kw.update(changes)
