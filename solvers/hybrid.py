@@ -137,6 +137,14 @@ class Hybrid(Solver):
         Work limit of each CP-SAT component (CP-SAT's ``max_deterministic_time``, one worker):
         where it stops a component, the answer is ``FEASIBLE`` with stop reason
         ``iteration_limit``, the same on an idle and a loaded machine. None: none.
+    dual : bool
+        General (not binary pairwise) graphs too wide to eliminate: ICM labeling at once,
+        then the SRMP dual bound (:mod:`solvers.mplp`) with labelings decoded from it and
+        polished by ICM, then every state whose per-label dual bound exceeds the best energy is
+        pruned and the rest (:mod:`solvers.reduce`) goes to the components route. False: the
+        components route on the whole graph (round two's behaviour).
+    dual_sweeps : int
+        SRMP sweeps at most (it stops earlier when the bound meets the best energy).
     """
 
     name = "hybrid"
@@ -158,7 +166,11 @@ class Hybrid(Solver):
         workers: int = 1,
         parallel_min_size: int = 800,
         cpsat_deterministic_time: float | None = None,
+        dual: bool = True,
+        dual_sweeps: int = 200,
     ):
+        self.dual = dual
+        self.dual_sweeps = dual_sweeps
         self.cpsat_deterministic_time = cpsat_deterministic_time
         self.report_min_size = report_min_size
         self.workers = workers
@@ -319,6 +331,101 @@ class Hybrid(Solver):
         return {"max_deterministic_time": float(self.cpsat_deterministic_time)}
 
     def _general(self, graph: CompiledGraph, init, run: Run) -> Outcome:
+        """General graphs: narrow ones by components (elimination); the rest by a primal
+        labeling at once (ICM), the SRMP dual bound with labelings decoded from it, label
+        pruning by the dual's per-label bounds, and the components route on what is left."""
+        if not self.dual or not graph.n_variables or _narrow(graph, self.max_width):
+            return self._components(graph, init, run)
+        from .feasibility import check
+        from .icm import _ICMEngine
+        from .mplp import decode, decode_sequential, dual_problem, label_bounds, run_srmp
+
+        engine = _ICMEngine(graph, self.seed)
+        inner = Run(graph, None, run.time_left())
+        cands = [graph.unary_argmin()] + ([] if init is None else [init])
+        wit = check(graph).witness  # cached by the wrapper's check: free
+        if wit is not None:
+            cands.append(wit)
+        best = {"x": None, "e": np.inf}
+
+        def consider(x):
+            e = float(graph.energy(x))
+            if e < best["e"] or best["x"] is None:
+                best["x"], best["e"] = np.asarray(x, dtype=np.int64).copy(), e
+
+        for c in cands:
+            consider(c)
+            consider(engine.run(c, 50, inner)[0])
+        run.report(best["x"])
+        dp = dual_problem(graph, seed=self.seed)
+        every = 10
+
+        def tol(e):
+            return 1e-9 * (1.0 + abs(e))
+
+        hist: list[float] = []
+
+        def polish(phi):
+            # both decodings, ICM from the better one (by violations, then energy)
+            d = np.stack([decode(dp, phi), decode_sequential(dp, phi)])
+            key = list(zip(graph.violations(d).tolist(), graph.soft_energy(d).tolist(), strict=True))
+            consider(engine.run(d[int(min(range(2), key=key.__getitem__))], 20, inner)[0])
+
+        def on_sweep(phi, b, k):
+            hist.append(b)
+            if k % every == 0 or k == 1:
+                polish(phi)
+                run.report(best["x"], bound=b)
+            else:
+                run.report(bound=b)
+            e = best["e"]
+            if not np.isfinite(e):
+                return False
+            # stop when proven, or when the last 20 sweeps closed less than 2% of the gap
+            stalled = k > 20 and hist[-1] - hist[-21] < 0.02 * (e - hist[-1])
+            return b >= e - tol(e) or stalled
+
+        phi, b, sweeps, _ = run_srmp(dp, run, max_sweeps=self.dual_sweeps, on_sweep=on_sweep,
+                                     seed=self.seed)
+        polish(phi)
+        run.report(best["x"], bound=b)
+        x, e = best["x"], best["e"]
+        info = {"dual_bound": b, "dual_sweeps": sweeps}
+        if np.isfinite(e) and b >= e - tol(e):
+            info["methods"] = {"dual": 1}
+            return Outcome(x, status=Status.OPTIMAL, bound=min(b, e), info=info)
+        if not np.isfinite(e):
+            out = self._components(graph, init, run)
+            return Outcome(out.labels, out.status, bound=_max_bound(out.bound, b),
+                           info={**out.info, **info}, stop_reason=out.stop_reason)
+        from .reduce import restrict
+
+        lb = label_bounds(dp, phi, b)
+        alive = (lb <= e + tol(e)) & graph.state_mask
+        alive[np.arange(graph.n_variables), x] = True
+        R = restrict(graph, alive)
+        info.update(pruned_states=int(graph.state_mask.sum() - alive.sum()),
+                    free_variables=int(len(R.free)))
+        rg = R.graph.compile()
+        out = self._components(rg, R.project(x), run)
+        xr = R.lift(out.labels)
+        er = float(graph.energy(xr))
+        if er < e:
+            x, e = xr, er
+        info.update({k_: v for k_, v in out.info.items() if k_ != "quantization_error"})
+        info["quantization_error"] = float(out.info.get("quantization_error", 0.0) or 0.0)
+        if out.status in (Status.OPTIMAL, Status.INFEASIBLE):
+            # every labeling outside the alive states is worse than e; inside, the residual's
+            # optimum is proven (INFEASIBLE cannot happen: the best labeling is inside)
+            status = Status.OPTIMAL
+            rb = np.inf if out.status == Status.INFEASIBLE else R.constant + float(out.bound)
+            bound = max(b, min(e, rb))
+        else:
+            status = Status.FEASIBLE
+            bound = b if out.bound is None else max(b, min(e, R.constant + float(out.bound)))
+        return Outcome(x, status=status, bound=bound, info=info, stop_reason=out.stop_reason)
+
+    def _components(self, graph: CompiledGraph, init, run: Run) -> Outcome:
         k, lab = graph_components(graph)
         order, starts = component_members(k, lab)
         x = np.zeros(graph.n_variables, dtype=np.int64)
@@ -365,6 +472,26 @@ class Hybrid(Solver):
             status = Status.FEASIBLE  # the wrapper makes it UNKNOWN if the energy is infinite
         info = {"components": int(k), "methods": methods, "quantization_error": quant}
         return Outcome(x, status=status, bound=bound, info=info, stop_reason=combine_stop(stops))
+
+
+def _max_bound(a, b):
+    if a is None:
+        return b
+    return max(float(a), float(b))
+
+
+def _narrow(graph: CompiledGraph, max_width: int, max_table: int = 2**22) -> bool:
+    """Whether every component eliminates within ``max_width`` and ``max_table`` entries."""
+    from .elimination import _largest_table
+
+    pairs = _scope_pairs(graph)
+    try:
+        order, width = elimination_order(graph.n_variables, pairs, max_width)
+    except TooWide:
+        return False
+    if int(graph.max_states) ** (width + 1) <= max_table:
+        return True
+    return _largest_table(graph.n_variables, pairs.tolist(), order, graph.n_states) <= max_table
 
 
 def _scope_pairs(c: CompiledGraph) -> np.ndarray:

@@ -315,8 +315,13 @@ def reduced_costs(phi: np.ndarray) -> np.ndarray:
     return phi - phi.min(axis=1, keepdims=True)
 
 
+def _valid(dp: DualProblem) -> np.ndarray:
+    return np.arange(dp.K)[None, :] < np.asarray(dp.n_states)[:, None]
+
+
 def decode(dp: DualProblem, phi: np.ndarray) -> np.ndarray:
-    return np.argmin(phi, axis=1).astype(np.int64)
+    """Per-variable argmin of the beliefs (valid states only)."""
+    return np.argmin(np.where(_valid(dp), phi, np.inf), axis=1).astype(np.int64)
 
 
 @register
@@ -412,3 +417,162 @@ def label_bounds(dp: DualProblem, phi: np.ndarray, bound: float) -> np.ndarray:
             axes = tuple(k + 1 for k in range(a) if k != j)
             np.add.at(lb, g.scopes[:, j], psi.min(axis=axes) - mn[:, None])
     return lb
+
+
+class _SRMPPlan:
+    """Per colour class of variables (no two in one factor), the factor rows touching it."""
+
+    def __init__(self, dp: DualProblem, seed: int) -> None:
+        n = dp.n
+        pairs = []
+        for g in dp.groups:
+            a = g.scopes.shape[1]
+            for p in range(a):
+                for q in range(p + 1, a):
+                    pairs.append(g.scopes[:, [p, q]])
+        pairs = np.concatenate(pairs) if pairs else np.zeros((0, 2), np.int64)
+        self.classes = color_classes(n, pairs, seed) if n else []
+        col = np.zeros(n, np.int64)
+        for c, cls in enumerate(self.classes):
+            col[cls] = c
+        self.col = col
+        C = len(self.classes)
+        # rows[c][gi][j] = (rows, var, fwd_in, fwd_out): factors whose j-th variable is in class c
+        self.rows = [[[None] * g.scopes.shape[1] for g in dp.groups] for _ in range(C)]
+        n_lo = np.zeros(n, np.int64)  # factors with an earlier variable (forward order)
+        n_hi = np.zeros(n, np.int64)
+        for gi, g in enumerate(dp.groups):
+            cs = col[g.scopes]
+            lo, hi = cs.min(axis=1), cs.max(axis=1)
+            a = g.scopes.shape[1]
+            for j in range(a):
+                cj = cs[:, j]
+                o = np.argsort(cj, kind="stable")
+                bnd = np.searchsorted(cj[o], np.arange(C + 1))
+                np.add.at(n_lo, g.scopes[:, j], (lo < cj).astype(np.int64))
+                np.add.at(n_hi, g.scopes[:, j], (hi > cj).astype(np.int64))
+                for c in range(C):
+                    r = o[bnd[c]:bnd[c + 1]]
+                    if len(r):
+                        self.rows[c][gi][j] = (r, g.scopes[r, j], lo[r] < c, hi[r] > c)
+        self.omega = 1.0 / np.maximum(np.maximum(n_lo, n_hi), 1)
+
+
+def run_srmp(
+    dp: DualProblem,
+    run: Run | None = None,
+    *,
+    max_sweeps: int = 200,
+    tol: float = 1e-7,
+    upper: float | None = None,
+    time_budget: float | None = None,
+    on_sweep=None,
+    seed: int = 0,
+) -> tuple[np.ndarray, float, int, bool]:
+    """Sequential reweighted message passing (SRMP / TRW-S generalised to factors of any arity,
+    Kolmogorov 2015) on the same messages and with the same certified bound as
+    :func:`run_mplp` (same arguments and returns). Variables are visited colour class by colour
+    class, forward then backward; at a variable, the factors holding an earlier variable send
+    it their whole min-marginal, then a share ``1 / max(#earlier, #later)`` of its belief goes
+    back to each factor holding a later variable.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    plan = dp.__dict__.get("_plan")
+    if plan is None:
+        plan = dp.__dict__["_plan"] = _SRMPPlan(dp, seed)
+    psi = [_remainder(g, lam) for g, lam in zip(dp.groups, dp.lam, strict=True)]
+    phi = _beliefs(dp)
+    best = dual_bound(dp, phi)
+    hist = [best]
+    converged = False
+    C = len(plan.classes)
+    k = 0
+    for k in range(1, max_sweeps + 1):
+        fwd = k % 2 == 1
+        for c in (range(C) if fwd else range(C - 1, -1, -1)):
+            for step in (0, 1):
+                for gi, g in enumerate(dp.groups):
+                    a = g.scopes.shape[1]
+                    for j in range(a):
+                        item = plan.rows[c][gi][j]
+                        if item is None:
+                            continue
+                        r, var, early, late = item
+                        into = early if fwd else late
+                        outof = late if fwd else early
+                        sel = into if step == 0 else outof
+                        if not sel.any():
+                            continue
+                        rr, vv = r[sel], var[sel]
+                        shape = [len(rr)] + [1] * a
+                        shape[j + 1] = -1
+                        if step == 0:
+                            axes = tuple(q + 1 for q in range(a) if q != j)
+                            d = psi[gi][rr].min(axis=axes)
+                        else:
+                            d = -(phi[vv] * plan.omega[vv][:, None])
+                        dp.lam[gi][rr, j] += d
+                        psi[gi][rr] -= d.reshape(shape)
+                        np.add.at(phi, vv, d)
+        phi = _beliefs(dp)  # no drift: beliefs and the bound from the messages themselves
+        b = dual_bound(dp, phi)
+        psi = [_remainder(g, lam) for g, lam in zip(dp.groups, dp.lam, strict=True)]
+        best = max(best, b)
+        hist.append(best)
+        if on_sweep is not None and on_sweep(phi, best, k):
+            break
+        if upper is not None and best >= upper - 1e-9 * (1.0 + abs(upper)):
+            converged = True
+            break
+        if len(hist) > 5 and hist[-1] - hist[-6] <= tol * (1.0 + abs(hist[-1])):
+            converged = True
+            break
+        if time_budget is not None and time.perf_counter() - t0 >= time_budget:
+            break
+        if run is not None:
+            run.check_time()
+    return phi, best, k, converged
+
+
+def decode_sequential(dp: DualProblem, phi: np.ndarray, plan: _SRMPPlan | None = None,
+                      seed: int = 0) -> np.ndarray:
+    """TRW-S-style decoding: colour class by colour class, each variable takes the state
+    minimising its belief plus, for every factor holding it, the factor remainder's minimum
+    given the states already chosen (hard constraints are ``big`` there, so a compatible state
+    is preferred when there is one)."""
+    if plan is None:
+        plan = dp.__dict__.get("_plan") or _SRMPPlan(dp, seed)
+    n, K = dp.n, dp.K
+    x = np.zeros(n, np.int64)
+    done = np.zeros(n, bool)
+    psi = [_remainder(g, lam) for g, lam in zip(dp.groups, dp.lam, strict=True)]
+    st = np.arange(K)
+    valid = _valid(dp)
+    for c, cls in enumerate(plan.classes):
+        cost = phi[cls].copy()
+        pos = np.full(n, -1, np.int64)
+        pos[cls] = np.arange(len(cls))
+        for gi, g in enumerate(dp.groups):
+            a = g.scopes.shape[1]
+            for j in range(a):
+                item = plan.rows[c][gi][j]
+                if item is None:
+                    continue
+                r, var, _, _ = item
+                t = psi[gi][r].copy()
+                for q in range(a):
+                    if q == j:
+                        continue
+                    u = g.scopes[r, q]
+                    pen = np.where(done[u][:, None] & (st[None, :] != x[u][:, None]), np.inf, 0.0)
+                    shape = [len(r)] + [1] * a
+                    shape[q + 1] = K
+                    t = t + pen.reshape(shape)
+                axes = tuple(q + 1 for q in range(a) if q != j)
+                m = t.min(axis=axes)
+                np.add.at(cost, pos[var], np.where(np.isfinite(m), m, dp.big))
+        x[cls] = np.argmin(np.where(valid[cls], cost, np.inf), axis=1)
+        done[cls] = True
+    return x

@@ -12,6 +12,8 @@ from solvers.testing import check_solver
 @pytest.mark.parametrize("name,params", [
     ("hybrid", {}),
     ("hybrid", {"max_width": 1, "milp_max_size": 3}),  # forces HiGHS / CP-SAT components
+    ("hybrid", {"max_width": 0, "dual_sweeps": 3}),  # the dual route: SRMP, pruning, residual
+    ("hybrid", {"max_width": 0, "dual_sweeps": 60}),
     ("elimination", {}),
     ("decompose", {}),
     ("decompose", {"solver": "bruteforce"}),

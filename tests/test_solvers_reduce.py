@@ -1,0 +1,38 @@
+"""Domain restriction: the residual's energy is the original energy on every alive labeling."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from solvers.reduce import restrict
+from solvers.testing import conformance_graph
+
+
+@pytest.mark.parametrize("seed", range(60))
+def test_restricted_energy_matches(seed):
+    g = conformance_graph(seed).compile()
+    rng = np.random.default_rng(seed)
+    alive = (rng.random((g.n_variables, g.max_states)) < 0.6) & g.state_mask
+    pick = np.argmax(g.state_mask * rng.random(g.state_mask.shape), axis=1)
+    alive[np.arange(g.n_variables), pick] = True
+    R = restrict(g, alive)
+    rg = R.graph.compile()
+    doms = [np.flatnonzero(alive[i]) for i in range(g.n_variables)]
+    for xs in itertools.product(*doms):
+        x = np.array(xs, dtype=np.int64)
+        y = R.project(x)
+        assert y is not None and np.array_equal(R.lift(y), x)
+        e = float(g.energy(x))
+        er = np.inf if R.infeasible else float(rg.energy(y)) + R.constant
+        assert (np.isinf(e) and np.isinf(er)) or np.isclose(e, er), (x, e, er)
+
+
+def test_pruned_state_is_not_projected():
+    g = conformance_graph(3).compile()
+    alive = g.state_mask.copy()
+    alive[0, 1:] = False
+    R = restrict(g, alive)
+    x = np.zeros(g.n_variables, np.int64)
+    x[0] = 1
+    assert R.project(x) is None
