@@ -15,6 +15,7 @@ import importlib
 import pkgutil
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 __all__ = ["CLIError", "build_parser", "config_arg", "keypoint_detector_arg", "main", "out_folder_arg"]
 
@@ -25,8 +26,6 @@ class CLIError(Exception):
 
 def out_folder_arg(path: str, flag: str = "--out"):
     """``Path(path)``; a CLIError where it exists and is not a folder."""
-    from pathlib import Path
-
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise CLIError(f"{flag}: {path!r} exists and is not a folder")
@@ -49,7 +48,7 @@ def config_arg(path: str | None, flag: str = "--config"):
     """The InferenceConfig of a JSON file (None for None); bad files are CLIErrors."""
     if not path:
         return None
-    from seethrough_pgm.config import InferenceConfig
+    from seethrough_pgm.inference.config import InferenceConfig
 
     try:
         return InferenceConfig.load(path)

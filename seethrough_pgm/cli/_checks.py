@@ -12,7 +12,12 @@ import os
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from seethrough_pgm.cli import CLIError
+from seethrough_pgm.images import ImageError, image_size
+from seethrough_pgm.images import read_image as _read
+from seethrough_pgm.world.schema import SchemaError, load_camera
 
 __all__ = [
     "MAX_HEIGHT_M",
@@ -71,8 +76,6 @@ def intrinsics_file(path: str, flag: str):
     Refused: unreadable or binary files, other shapes, non-finite entries, focal lengths
     that are not positive, a last row other than ``0 0 1``, and singular matrices.
     """
-    import numpy as np
-
     p = Path(path)
     if not p.is_file():
         raise CLIError(f"{flag}: no such file {path!r}")
@@ -111,8 +114,6 @@ def intrinsics_file(path: str, flag: str):
 
 def camera_file(path: str, flag: str):
     """The :class:`~seethrough_pgm.camera.Camera` of a camera (or annotation) JSON file."""
-    from seethrough_pgm.schema import SchemaError, load_camera
-
     try:
         return load_camera(path)
     except SchemaError as exc:
@@ -121,8 +122,6 @@ def camera_file(path: str, flag: str):
 
 def check_image(path, flag: str = "IMAGE", colour: bool = True) -> tuple[int, int]:
     """``(width, height)`` of an image file from its header, checked against the caps."""
-    from seethrough_pgm.images import ImageError, image_size
-
     try:
         return image_size(path, colour=colour)
     except ImageError as exc:
@@ -131,9 +130,6 @@ def check_image(path, flag: str = "IMAGE", colour: bool = True) -> tuple[int, in
 
 def read_image(path, flag: str = "IMAGE", max_side: int | None = None, colour: bool = True):
     """``(rgb uint8 array, original (W, H))`` of an image file; see :func:`seethrough_pgm.images.read_image`."""
-    from seethrough_pgm.images import ImageError
-    from seethrough_pgm.images import read_image as _read
-
     try:
         return _read(path, max_side=max_side, colour=colour)
     except ImageError as exc:

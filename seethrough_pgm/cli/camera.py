@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     h, w = img.shape[:2]
     K_work = None
     if K is not None:  # K is in the input's pixels; the estimate runs in the working image's
-        from seethrough_pgm.camera import Camera
+        from seethrough_pgm.world.camera import Camera
 
         K_work = Camera.from_intrinsics(K, W, H).resized(w, h).K if (w, h) != (W, H) else K
     try:

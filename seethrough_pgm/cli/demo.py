@@ -41,13 +41,13 @@ def run(args: argparse.Namespace) -> int:
     from PIL import Image
 
     from seethrough_pgm.cli.run import publish, staging_dir, write_outputs
-    from seethrough_pgm.config import InferenceConfig
     from seethrough_pgm.evaluation import SceneObjects, scene_measures
+    from seethrough_pgm.inference.config import InferenceConfig
     from seethrough_pgm.objects import ObjectClass
     from seethrough_pgm.pipeline import SeeThrough
-    from seethrough_pgm.schema import Scene, save_json
     from seethrough_pgm.synth.render import sample_image
     from seethrough_pgm.synth.scenes import FAMILIES
+    from seethrough_pgm.world.schema import Scene, save_json
 
     if args.family not in FAMILIES:
         raise CLIError(f"--family: unknown layout family {args.family!r}; known: {', '.join(FAMILIES)}")

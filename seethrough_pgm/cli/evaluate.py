@@ -17,6 +17,7 @@ and the method's configuration) and a rerun resumes where it stopped, retrying f
 from __future__ import annotations
 
 import argparse
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -162,8 +163,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _code_version() -> str | None:
     """The checkout's commit (with ``-dirty``) where the package runs from a git work tree."""
-    import subprocess
-
     try:
         out = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True,
                              text=True, timeout=10, cwd=Path(__file__).resolve().parent)

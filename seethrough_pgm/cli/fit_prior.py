@@ -6,6 +6,9 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
+from tqdm import tqdm
+
 #: Largest ``--reg-covar``: the features are metres and radians, so a variance of 100 already
 #: flattens every component.
 MAX_REG_COVAR = 100.0
@@ -37,9 +40,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _layouts(n: int, seed: int, families=None) -> tuple[list, int]:
     """``scene_database``'s layouts (scene i from ``default_rng([seed, i])``), skipping any the
     generator fails on; returns the scenes and the number skipped."""
-    import numpy as np
-    from tqdm import tqdm
-
     from seethrough_pgm.synth.scenes import TRAIN_FAMILIES, ModelPool, generate_scene
 
     fams = tuple(families or TRAIN_FAMILIES)
@@ -56,14 +56,14 @@ def _layouts(n: int, seed: int, families=None) -> tuple[list, int]:
 def run(args: argparse.Namespace) -> int:
     from seethrough_pgm.atomic import atomic_path, write_text
     from seethrough_pgm.cli import CLIError, _checks
-    from seethrough_pgm.prior import PairPrior, relative_poses
+    from seethrough_pgm.objects.prior import PairPrior, relative_poses
     from seethrough_pgm.synth.scenes import HELD_OUT_FAMILY
 
     # Every argument and output path is checked before the first layout is drawn.
     classes = tuple(c.strip() for c in args.classes.split(","))
     if len(classes) != 2 or not all(classes):
         raise CLIError(f"--classes must be FRAME,OTHER, got {args.classes!r}")
-    from seethrough_pgm.synth.models import CLASSES
+    from seethrough_pgm.objects.models import CLASSES
 
     unknown = [c for c in classes if c not in CLASSES]
     if unknown:

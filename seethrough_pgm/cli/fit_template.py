@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
         TEMPLATE_VARIANCE,
         procedural_models,
     )
-    from seethrough_pgm.template import DeformableTemplate, load_keypointnet_chairs
+    from seethrough_pgm.objects.template import DeformableTemplate, load_keypointnet_chairs
 
     # Every argument and output path is checked before the first model is built.
     if args.variance is None:

@@ -43,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
     from PIL import Image
 
     from seethrough_pgm.cli.synth import parse_size
-    from seethrough_pgm.schema import (
+    from seethrough_pgm.synth.render import MAX_RENDER_PIXELS, draw_keypoints, render_scene
+    from seethrough_pgm.world.schema import (
         Annotation,
         Scene,
         SchemaError,
@@ -51,7 +52,6 @@ def run(args: argparse.Namespace) -> int:
         load_json,
         load_scene,
     )
-    from seethrough_pgm.synth.render import MAX_RENDER_PIXELS, draw_keypoints, render_scene
 
     # Outputs and numbers first: nothing is rendered for a run that cannot finish.
     out = _checks.out_file(args.out, "--out", IMAGE_SUFFIXES)
@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _model_error(model_id: str) -> str | None:
-    from seethrough_pgm.synth.models import model_from_id
+    from seethrough_pgm.objects.models import model_from_id
 
     try:
         model_from_id(model_id)

@@ -31,13 +31,24 @@ camera and the overlay stay in the input image's pixels.
 from __future__ import annotations
 
 import argparse
+import ctypes
+import gc
+import hashlib
+import json
 import os
+import pickle
 import shutil
 import sys
 import tempfile
 import time
+import warnings
+from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+from PIL import Image
+
+from seethrough_pgm import images as _im
 from seethrough_pgm.cli import CLIError, _checks, keypoint_detector_arg
 
 NAME = "run"
@@ -102,8 +113,6 @@ def _images(items: list[str]) -> list[Path]:
 
 def _read_images(images: list[Path]):
     """Yield ``(path, working image, input (W, H))`` one at a time: nothing accumulates."""
-    from seethrough_pgm import images as _im
-
     for p in images:
         img, size = _checks.read_image(p, "IMAGE", max_side=_im.WORKING_MAX_SIDE)
         yield p, img, size
@@ -115,9 +124,7 @@ def _camera_for(args, img, size, fixed_camera, K):
     ``size`` is the input's (W, H); ``img`` may be reduced from it. Both cameras share R and
     t, so 3D results are the same in either; the input's camera goes into the mockup.
     """
-    import warnings
-
-    from seethrough_pgm.camera import DEFAULT_EYE_HEIGHT, DEFAULT_PITCH_DEG, Camera
+    from seethrough_pgm.world.camera import DEFAULT_EYE_HEIGHT, DEFAULT_PITCH_DEG, Camera
 
     h_m = DEFAULT_EYE_HEIGHT if args.height_m is None else args.height_m  # a start when estimated
 
@@ -160,7 +167,7 @@ def _camera_for(args, img, size, fixed_camera, K):
 
 def _config(args):
     import solvers
-    from seethrough_pgm.config import InferenceConfig
+    from seethrough_pgm.inference.config import InferenceConfig
 
     try:
         cfg = InferenceConfig.load(args.config) if args.config else InferenceConfig.load_default()
@@ -185,16 +192,13 @@ def _config(args):
 
 def _input_size(img, size):
     """The working image brought back to the input's size (for pictures drawn in its pixels)."""
-    import numpy as np
-    from PIL import Image
-
     return np.asarray(Image.fromarray(img).resize(tuple(size), Image.BILINEAR))
 
 
 def write_outputs(folder: Path, image, mockup, camera, object_classes, truth=None) -> None:
     """Write the four output files (and nothing else) into ``folder``."""
     from seethrough_pgm.export import export_mesh
-    from seethrough_pgm.visualize import overlay_png, topview_png
+    from seethrough_pgm.world.visualize import overlay_png, topview_png
 
     names = {o.name: o.keypoint_names for o in object_classes}
     mockup.save(folder / "mockup.json")
@@ -259,8 +263,6 @@ def _alive(pid: int) -> bool:
 
 
 def _sha_file(path) -> str:
-    import hashlib
-
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
@@ -272,9 +274,6 @@ def run_key(args, cfg, image: Path) -> str:
     """What one image's result depends on: its bytes, the method and its configuration, the
     weights and the camera options. Stored as ``inference["run_key"]``; a rerun skips an image
     whose complete output folder carries the same key."""
-    import hashlib
-    import json
-
     from seethrough_pgm.keypoints.detector import DEFAULT_WEIGHTS
 
     weights = args.weights or (DEFAULT_WEIGHTS if DEFAULT_WEIGHTS.is_file() else None)
@@ -297,8 +296,6 @@ def _shipped_data() -> str:
 
 def already_done(final: Path, key: str) -> bool:
     """``final`` holds every output and its mockup was made with ``key``."""
-    import json
-
     if not all((final / f).is_file() for f in OUTPUTS):
         return False
     try:
@@ -388,8 +385,6 @@ def _method(args, cfg, classes) -> dict:
 
 def process_image(ctx: dict, p: Path, key: str) -> str:
     """Find the objects in one image and publish its output folder; returns the report line."""
-    from dataclasses import replace
-
     args, objs, st = ctx["args"], ctx["objs"], ctx["st"]
     final = ctx["out"] / p.stem if ctx["many"] else ctx["out"]
     _, img, size = next(_read_images([p]))
@@ -468,12 +463,8 @@ def _release_memory() -> None:
     """Free one image's garbage now and hand the heap back to the OS. Without this a long folder's
     peak memory crept up by about 1 MB per 1280x960 image: reference cycles (matplotlib's
     figures) wait for a full collection, and glibc keeps freed heap."""
-    import gc
-
     gc.collect()
     if not _LIBC:
-        import ctypes
-
         try:
             _LIBC.append(ctypes.CDLL("libc.so.6").malloc_trim)
         except (OSError, AttributeError):  # not glibc: nothing to do
@@ -487,8 +478,6 @@ _WORKER: dict = {}
 
 def _worker_task(task):
     """Dask worker side: one image (the method is built once per worker process)."""
-    import pickle
-
     args, p, key = task
     tag = pickle.dumps(vars(args), protocol=4)
     if _WORKER.get("tag") != tag:

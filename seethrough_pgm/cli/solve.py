@@ -8,6 +8,8 @@ import os
 import sys
 from pathlib import Path
 
+from seethrough_pgm.cli import CLIError
+
 NAME = "solve"
 HELP = "solve a UAI model (MARKOV or BAYES) for its MAP labeling with a registered solver"
 
@@ -39,8 +41,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _parse_params(items: list[str]) -> dict:
-    from seethrough_pgm.cli import CLIError
-
     out = {}
     for it in items:
         if "=" not in it:

@@ -42,9 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from seethrough_pgm.config import InferenceConfig
     from seethrough_pgm.evaluation.study import load_items
     from seethrough_pgm.evaluation.tuning import SPACE, check_split, tune
+    from seethrough_pgm.inference.config import InferenceConfig
 
     # Every number and output path is checked before the first scene is read.
     _checks.int_in(args.scenes, "--scenes", 1)
