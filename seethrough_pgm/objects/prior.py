@@ -50,7 +50,7 @@ def relative_pose(pose_i: np.ndarray, pose_j: np.ndarray) -> np.ndarray:
     Examples
     --------
     >>> relative_pose([0.0, 0.0, np.pi / 2], [0.0, -1.0, np.pi / 2]).round(6).tolist()
-    [1.0, 0.0, 0.0]
+    [1.0, -0.0, 0.0]
     """
     a = np.asarray(pose_i, dtype=np.float64)
     b = np.asarray(pose_j, dtype=np.float64)
