@@ -23,7 +23,6 @@ from typing import Any
 import numpy as np
 
 import solvers
-from seethrough_pgm.camera import Camera
 from seethrough_pgm.candidates import (
     CandidateConfig,
     Candidates,
@@ -34,10 +33,11 @@ from seethrough_pgm.inference import InferenceConfig, InferenceResult, infer
 from seethrough_pgm.keypoints import Heatmaps, peaks
 from seethrough_pgm.keypoints.detector import KeypointDetector, as_rgb_uint8
 from seethrough_pgm.keypoints.protocol import Detector, detector_sigma
-from seethrough_pgm.mockup import MockupObject, SceneMockup
 from seethrough_pgm.objects import ObjectClass
-from seethrough_pgm.prior import relative_pose
-from seethrough_pgm.schema import Pose
+from seethrough_pgm.objects.prior import relative_pose
+from seethrough_pgm.world.camera import Camera
+from seethrough_pgm.world.mockup import MockupObject, SceneMockup
+from seethrough_pgm.world.schema import Pose
 
 __all__ = ["PriorDensity", "SeeThrough", "block_from_candidates", "scaled_camera",
            "scaled_candidates", "scaled_stage", "stack_heatmaps"]

@@ -18,11 +18,11 @@ from scipy.optimize import least_squares
 
 from seethrough_pgm.candidates.config import CandidateConfig
 from seethrough_pgm.candidates.record import Candidates
-from seethrough_pgm.geometry import object_to_world
+from seethrough_pgm.world.geometry import object_to_world
 
 if TYPE_CHECKING:  # pragma: no cover
-    from seethrough_pgm.camera import Camera
     from seethrough_pgm.objects import ObjectClass
+    from seethrough_pgm.world.camera import Camera
 
 __all__ = ["reference_pair_fit", "solve_pairs"]
 

@@ -14,8 +14,8 @@ from seethrough_pgm.candidates.refine import _check_heatmaps, refine_candidates
 from seethrough_pgm.keypoints import Heatmaps
 
 if TYPE_CHECKING:  # pragma: no cover
-    from seethrough_pgm.camera import Camera
     from seethrough_pgm.objects import ObjectClass
+    from seethrough_pgm.world.camera import Camera
 
 __all__ = ["generate_candidates"]
 

@@ -28,8 +28,8 @@ from seethrough_pgm.candidates.record import Candidates
 from seethrough_pgm.keypoints import Heatmaps, keypoint_maps, stride_transform
 
 if TYPE_CHECKING:  # pragma: no cover
-    from seethrough_pgm.camera import Camera
     from seethrough_pgm.objects import ObjectClass
+    from seethrough_pgm.world.camera import Camera
 
 __all__ = ["heatmaps_from_peaks", "pair_index", "pair_problems", "propose_pairs"]
 

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from seethrough_pgm.evaluation.boxes import box_from_points
+from seethrough_pgm.world.boxes import box_from_points
 
 __all__ = ["CandidateBlock", "Candidates"]
 
@@ -108,7 +108,7 @@ class Candidates:
     @cached_property
     def boxes(self) -> np.ndarray:
         """``[N, 7]`` ground-aligned 3D boxes: tight around :attr:`keypoints_3d` at azimuth
-        :attr:`theta`, down to the floor (see :func:`seethrough_pgm.evaluation.boxes.box_from_points`)."""
+        :attr:`theta`, down to the floor (see :func:`seethrough_pgm.world.boxes.box_from_points`)."""
         return _ro(box_from_points(self.keypoints_3d, self.theta), np.float64)
 
     @property

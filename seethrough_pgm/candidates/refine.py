@@ -25,8 +25,8 @@ from seethrough_pgm.candidates.record import Candidates
 from seethrough_pgm.keypoints import Heatmaps
 
 if TYPE_CHECKING:  # pragma: no cover
-    from seethrough_pgm.camera import Camera
     from seethrough_pgm.objects import ObjectClass
+    from seethrough_pgm.world.camera import Camera
 
 __all__ = ["refine_candidates"]
 

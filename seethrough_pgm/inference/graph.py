@@ -18,9 +18,9 @@ import numpy as np
 
 from factors import FactorGraph, add_density_pairwise, neg_logit
 from seethrough_pgm.candidates.record import Candidates
-from seethrough_pgm.evaluation.boxes import overlap_fraction
 from seethrough_pgm.inference.config import InferenceConfig
 from seethrough_pgm.keypoints import keypoint_maps
+from seethrough_pgm.world.boxes import overlap_fraction
 
 __all__ = ["GraphInfo", "PairDensity", "build_graph", "clip_unit", "neg_logit", "pair_energies",
            "unary_ratios"]

@@ -16,9 +16,9 @@ import numpy as np
 
 import solvers
 from seethrough_pgm.candidates.record import Candidates
-from seethrough_pgm.evaluation.boxes import overlap_fraction
 from seethrough_pgm.inference.config import InferenceConfig
 from seethrough_pgm.inference.graph import _name, build_graph, clip_unit, neg_logit, unary_ratios
+from seethrough_pgm.world.boxes import overlap_fraction
 
 __all__ = ["InferenceResult", "RefitFn", "RoundGraph", "infer"]
 
