@@ -5,7 +5,7 @@ scene whose objects carry a ``score``) with extra per-object keys the pipeline k
 
 - ``shape``: the template's shape parameters p (whitened PCA coefficients);
 - ``box``: the ground-aligned 3D box ``[cx, cz, hx, hz, yaw, y_min, y_max]`` (see
-  ``seethrough_pgm.evaluation.boxes``), the one the metrics use. The schema's ``pose`` and
+  ``seethrough_pgm.world.boxes``), the one the metrics use. The schema's ``pose`` and
   ``dims`` describe this same box (the schema's model frame is centred on its box): ``pose =
   (cx, cz, yaw, s)``, ``dims = (2 hx, y_max - y_min, 2 hz) / s``, so a mockup rendered or
   scored through the plain schema is where its ``box`` is;
@@ -23,7 +23,7 @@ renders, and evaluates) as a plain schema mockup; :meth:`SceneMockup.to_schema` 
 Examples
 --------
 >>> import numpy as np
->>> from seethrough_pgm.schema import Pose
+>>> from seethrough_pgm.world.schema import Pose
 >>> o = MockupObject("chair", Pose(0.5, 3.0, 0.1, 1.0), (0.5, 0.9, 0.5), "four_leg-3", 0.9,
 ...                  shape=(0.1, -0.2), box=np.array([0.5, 3.0, 0.25, 0.25, 0.1, 0.0, 0.9]),
 ...                  iteration=1)
