@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     rows = []
     for name in solvers.available():
         cls = solvers.get(name)
-        params = {"time_limit": limit} if "time_limit" in cls._param_names() else {}
+        params = {"time_limit": limit} if "time_limit" in cls.param_names() else {}
         solver = cls(**params)
         if not solver.supports(g):
             rows.append((name, None, None, "unsupported", 0.0))

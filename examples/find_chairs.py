@@ -12,13 +12,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from seethrough_pgm.camera import Camera
-from seethrough_pgm.config import InferenceConfig
 from seethrough_pgm.export import export_mesh
+from seethrough_pgm.inference.config import InferenceConfig
 from seethrough_pgm.keypoints.detector import load_image
 from seethrough_pgm.objects import ObjectClass
 from seethrough_pgm.pipeline import SeeThrough
-from seethrough_pgm.visualize import overlay_png, topview_png
+from seethrough_pgm.world.camera import Camera
+from seethrough_pgm.world.visualize import overlay_png, topview_png
 
 
 def main() -> None:
@@ -37,8 +37,8 @@ def main() -> None:
         h, w = image.shape[:2]
         camera = Camera.look(height_m=1.8, pitch_deg=args.pitch, fov_deg=args.fov, width=w, height=h)
     else:
-        from seethrough_pgm.schema import Scene
         from seethrough_pgm.synth.render import sample_image
+        from seethrough_pgm.world.schema import Scene
 
         rendered = sample_image(4, family="dining")
         image, camera = rendered.image, rendered.annotation.camera

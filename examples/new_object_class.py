@@ -1,9 +1,10 @@
-"""Define a new object class from scratch and find it in an image.
+"""Define a new object class from scratch and find it in an image, down to its mockup.
 
 A "bench" (4 leg bottoms, 4 seat corners) is data: its keypoint names, a few models, a pair
-prior fitted from layouts. Candidate generation then runs through the same code as chairs.
+prior fitted from layouts. The pipeline then runs on it through the same code as chairs:
+peaks -> candidates -> each round's factor graph -> MAP selection (and refits) -> mockup.
 The image is rendered as keypoint maps of two benches (a stand-in for a detector's output,
-with noise); the figure shows the maps with the candidates' projected keypoints.
+with noise); the figure shows the maps with the candidates' and the mockup's keypoints.
 
     python examples/new_object_class.py [--quick] [--out bench.png]
 """
@@ -14,11 +15,13 @@ import argparse
 
 import numpy as np
 
-from seethrough_pgm.camera import Camera
-from seethrough_pgm.candidates import CandidateConfig, generate_candidates, heatmaps_from_peaks
-from seethrough_pgm.geometry import object_to_world
+from seethrough_pgm.candidates import heatmaps_from_peaks
+from seethrough_pgm.inference import InferenceConfig
 from seethrough_pgm.objects import ObjectClass
-from seethrough_pgm.prior import PairPrior
+from seethrough_pgm.objects.prior import PairPrior
+from seethrough_pgm.pipeline import SeeThrough
+from seethrough_pgm.world.camera import Camera
+from seethrough_pgm.world.geometry import object_to_world
 
 NAMES = ["seat_front_left", "seat_front_right", "seat_rear_left", "seat_rear_right",
          "leg_front_left", "leg_front_right", "leg_rear_left", "leg_rear_right"]
@@ -74,8 +77,14 @@ def main(argv=None) -> int:
     peaks = [uv[:, k][cam.in_image(uv[:, k])] for k in range(8)]
     maps = heatmaps_from_peaks(peaks, bench.channels, cam.size, sigma=4.0, stride=4)
 
-    # 3. candidates: pairs of peaks -> refined against the maps -> filtered, merged, capped
-    cands = generate_candidates(bench, cam, peaks, maps, CandidateConfig(max_candidates=20))
+    # 3. the pipeline on the bench class, fed the maps (no detector is loaded: the maps'
+    #    sigma, the peak threshold and radius are given), at most 20 candidates
+    config = InferenceConfig().replace(sigma=4.0, tau_m=0.3, nms_radius=8.0,
+                                       candidates={"max_candidates": 20})
+    finder = SeeThrough(object_classes=[bench], config=config)
+    # peaks of the maps -> pairs of peaks -> refined against the maps -> filtered, merged, capped
+    stage = finder.propose(maps, cam)
+    cands = stage["candidates"]["bench"]
     print(cands)
     for j, t in enumerate(truth):
         d = np.hypot(cands.x - t[0], cands.z - t[1])
@@ -83,6 +92,18 @@ def main(argv=None) -> int:
         err = np.degrees(abs((cands.theta[i] - t[2] + np.pi) % (2 * np.pi) - np.pi))
         print(f"bench {j}: nearest candidate #{i} at {d[i]:.3f} m, {err:.1f} deg, L = {cands.L[i]:.3f}")
     print("prior NLL of the two true benches:", float(prior.pair_nll(np.array(truth[0]), np.array(truth[1]))))
+
+    # 4. inference: each round's factor graph over the candidates (unaries, the pair prior's
+    #    pairwise terms, exclusions), its MAP selection, refits with the prior, then the mockup
+    mockup, details = finder.select(stage, cam, return_details=True)
+    for rg in details["result"].graphs:
+        print(f"round {rg.iteration}: {rg.graph}")  # one binary variable per candidate
+    print(mockup.summary())
+    for j, t in enumerate(truth):
+        o = min(mockup.objects, key=lambda o: np.hypot(o.pose.x - t[0], o.pose.z - t[1]))
+        err = np.degrees(abs((o.pose.theta - t[2] + np.pi) % (2 * np.pi) - np.pi))
+        print(f"bench {j}: mockup object at {np.hypot(o.pose.x - t[0], o.pose.z - t[1]):.3f} m, "
+              f"{err:.1f} deg, scale {o.pose.s:.2f}, model {o.model_id}, round {o.iteration}")
 
     if args.out:
         import matplotlib
@@ -94,7 +115,9 @@ def main(argv=None) -> int:
         ax.imshow(maps.maps.max(0), extent=(-0.5, cam.width - 0.5, cam.height - 0.5, -0.5), cmap="gray")
         for k2 in cands.keypoints_2d[:3]:
             ax.plot(*k2.T, "o", ms=4, mfc="none")
-        ax.set_title("bench keypoint maps and the 3 best candidates")
+        for o in mockup.objects:
+            ax.plot(*cam.project(o.keypoints_3d).T, "x", ms=6, color="red")
+        ax.set_title("bench maps, the 3 best candidates (o) and the mockup (x)")
         fig.savefig(args.out, dpi=100)
         print("wrote", args.out)
     return 0
