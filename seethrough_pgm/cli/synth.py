@@ -5,6 +5,7 @@ Examples::
     seethrough synth --n 1000 --seed 0 --out data/train --split train
     seethrough synth --n 300 --seed 0 --out data/test --split test       # stratified, all families
     seethrough synth --n 20000 --seed 0 --out data/layouts --layouts-only  # pair-prior database
+    seethrough synth --scenes my_rooms/ --out data/mine     # NAME.scene.json + NAME.camera.json
 
 Crash-safe: a killed run, started again with the same arguments, resumes and gives the same
 bytes; started with other arguments it replaces the dataset an earlier synth wrote there (see
@@ -48,10 +49,15 @@ def _dataset_size(text: str) -> tuple[int, int]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--n", type=int, required=True, help="number of images (or layouts)")
+    parser.add_argument("--n", type=int, help="number of images (or layouts); required unless --scenes")
+    parser.add_argument("--scenes", metavar="DIR",
+                        help="render your own scenes instead of generated ones: each NAME.scene.json "
+                             "with its NAME.camera.json (docs/schema.md) becomes one image of the "
+                             "dataset, in name order (--seed, --size, --plain apply)")
     parser.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--size", default="320x240", metavar="WxH", help="image size (default 320x240)")
+    parser.add_argument("--size", metavar="WxH",
+                        help="image size (default 320x240; with --scenes each camera's own)")
     parser.add_argument("--layouts", nargs="+", metavar="FAMILY",
                         help="layout families to draw from (default: all but the held-out one; "
                              "all for --split test)")
@@ -74,6 +80,10 @@ def run(args: argparse.Namespace) -> int:
     from seethrough_pgm.synth.dataset import _SEED_STRIDE
     from seethrough_pgm.synth.scenes import FAMILIES, HELD_OUT_FAMILY
 
+    if args.scenes is not None:
+        return _run_scenes(args)
+    if args.n is None:
+        raise CLIError("--n: required (the number of images or layouts), unless --scenes DIR")
     # Every argument and the output folder are checked before the first scene is drawn.
     _checks.int_in(args.n, "--n", 1, None if args.layouts_only else _SEED_STRIDE)
     _checks.int_in(args.seed, "--seed", 0, 2**63 - 1)
@@ -91,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
         if args.split in ("train", "val") and HELD_OUT_FAMILY in fams:
             raise CLIError(f"--layouts: the held-out family {HELD_OUT_FAMILY!r} may appear only in "
                            "--split test")
-    size = None if args.layouts_only else _dataset_size(args.size)
+    size = None if args.layouts_only else _dataset_size("320x240" if args.size is None else args.size)
     out = _checks.out_folder(args.out)
     if args.layouts_only:
         from seethrough_pgm.synth.dataset import write_layouts
@@ -112,4 +122,33 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(f"--out: {exc}") from None
     print(f"wrote {m['n']} images to {out} (chairs per occlusion bin: {m['chairs_per_bin']}; "
           f"{m['candidates_rendered']} rendered)")
+    return 0
+
+
+#: Flags of generated data that ``--scenes`` does not take (flag, its value when not given).
+_NOT_WITH_SCENES = (("--n", "n", None), ("--layouts", "layouts", None), ("--split", "split", "none"),
+                    ("--bin-quota", "bin_quota", None), ("--no-stratify", "no_stratify", False),
+                    ("--generator", "generator", "synth-1"), ("--layouts-only", "layouts_only", False))
+
+
+def _run_scenes(args: argparse.Namespace) -> int:
+    """``--scenes DIR``: the user's scenes, rendered into a dataset like a generated one."""
+    from seethrough_pgm.synth.dataset import write_scenes
+
+    for flag, key, unset in _NOT_WITH_SCENES:
+        if getattr(args, key) != unset:
+            raise CLIError(f"{flag}: not with --scenes (the folder's scenes are the images; "
+                           "--seed, --size and --plain apply)")
+    _checks.int_in(args.seed, "--seed", 0, 2**63 - 1)
+    size = None if args.size is None else _dataset_size(args.size)
+    out = _checks.out_folder(args.out)
+    try:
+        m = write_scenes(out, args.scenes, seed=args.seed, size=size, randomize=not args.plain,
+                         progress=not args.quiet, log=print)
+    except FileExistsError as exc:
+        raise CLIError(f"--out: {exc}") from None
+    except ValueError as exc:  # a bad folder or file, named (SchemaError is a ValueError)
+        raise CLIError(f"--scenes: {exc}") from None
+    print(f"wrote {m['n']} images of the scenes in {args.scenes} to {out} "
+          f"(chairs per occlusion bin: {m['chairs_per_bin']})")
     return 0

@@ -42,9 +42,10 @@ from tqdm import tqdm
 from seethrough_pgm import __version__
 from seethrough_pgm.atomic import atomic_path, write_text
 from seethrough_pgm.images import image_size, read_image
+from seethrough_pgm.objects.models import model_from_id
 from seethrough_pgm.synth.looks import sampler
 from seethrough_pgm.synth.occlusion import BIN_EDGES, BINS
-from seethrough_pgm.synth.render import RenderResult, sample_image
+from seethrough_pgm.synth.render import MAX_RENDER_PIXELS, RenderResult, render_image, sample_image
 from seethrough_pgm.synth.scenes import (
     FAMILIES,
     HELD_OUT_FAMILY,
@@ -54,7 +55,16 @@ from seethrough_pgm.synth.scenes import (
     scene_database,
 )
 from seethrough_pgm.synth.seeds import _SEED_STRIDE, SPLITS, image_seed
-from seethrough_pgm.world.schema import Annotation, SchemaError, load_annotation
+from seethrough_pgm.world.camera import Camera
+from seethrough_pgm.world.schema import (
+    Annotation,
+    Mockup,
+    Scene,
+    SchemaError,
+    load_annotation,
+    load_camera,
+    load_scene,
+)
 
 __all__ = [
     "GENERATOR_VERSION",
@@ -64,6 +74,9 @@ __all__ = [
     "write_result",
     "write_dataset",
     "write_layouts",
+    "write_scenes",
+    "scene_pairs",
+    "load_scenes",
     "SynthDataset",
 ]
 
@@ -174,6 +187,34 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, size: tuple[int, int] 
     if isinstance(done, dict):  # already complete with these arguments
         return done
     pool = ModelPool(seed=4 * int(seed) + SPLITS[split])
+    max_cand = 6 * n + 20
+
+    def draw(cand: int) -> tuple[int, RenderResult, dict]:
+        s = image_seed(seed, split, cand)
+        return s, sample(s, size=size, families=families, pool=pool, randomize=randomize), {}
+
+    def accept(res: RenderResult, counts: Counter, cand: int) -> bool:
+        if stratify and cand <= max_cand:
+            c = _bin_counts(res)
+            short = [b for b in BINS if counts[b] < quota]
+            if short and not any(c[b] > 0 for b in short):
+                return False
+        return True
+
+    files, counts, layouts, cand = _write_images(out, done, n, draw, accept, f"synth {split}",
+                                                 progress)
+    return _write_manifest(out, params, files, counts, layouts, cand)
+
+
+def _write_images(out: Path, done: list[dict], n: int,
+                  draw: Callable[[int], tuple[int, RenderResult, dict]],
+                  accept: Callable[[RenderResult, Counter, int], bool], desc: str,
+                  progress: bool) -> tuple[list[dict], Counter, Counter, int]:
+    """Every dataset's writing loop: candidate ``cand`` is ``draw(cand) -> (seed, result,
+    extra manifest keys)``, written as image ``len(files)`` where ``accept(result, counts,
+    cand + 1)``, until there are ``n``; each finished image is journalled. ``done`` are the
+    journal's entries to resume from. Returns ``(files, chairs per bin, images per layout,
+    candidates drawn)``."""
     counts: Counter = Counter()
     layouts: Counter = Counter()
     files = []
@@ -183,27 +224,23 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, size: tuple[int, int] 
         files.append(e)
         counts.update({b: e[f"chairs_{b}"] for b in BINS})
         layouts[e["layout"]] += 1
-    max_cand = 6 * n + 20
-    bar = tqdm(total=n, initial=len(files), desc=f"synth {split}", unit="img", disable=not progress)
+    bar = tqdm(total=n, initial=len(files), desc=desc, unit="img", disable=not progress)
     with open(out / JOURNAL, "a") as journal:
         while len(files) < n:
             if cand >= _SEED_STRIDE:
                 raise RuntimeError("ran out of image seeds")
-            s = image_seed(seed, split, cand)
+            s, res, extra = draw(cand)
             cand += 1
-            res = sample(s, size=size, families=families, pool=pool, randomize=randomize)
-            if stratify and cand <= max_cand:
-                c = _bin_counts(res)
-                short = [b for b in BINS if counts[b] < quota]
-                if short and not any(c[b] > 0 for b in short):
-                    continue
+            if not accept(res, counts, cand):
+                continue
             stem = f"{len(files):05d}"
             rel = write_result(res, out, stem)
             c = _bin_counts(res)
             counts.update(c)
             layouts[res.scene.layout] += 1
             entry = {**rel, "seed": s, "layout": res.scene.layout,
-                     "chairs": int(sum(c.values())), **{f"chairs_{b}": int(c[b]) for b in BINS}}
+                     "chairs": int(sum(c.values())), **{f"chairs_{b}": int(c[b]) for b in BINS},
+                     **extra}
             files.append(entry)
             # the image's files are in place: record it (one line, flushed to disk)
             journal.write(json.dumps({**entry, "_cand": cand}, sort_keys=True) + "\n")
@@ -211,29 +248,181 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, size: tuple[int, int] 
             os.fsync(journal.fileno())
             bar.update(1)
     bar.close()
+    return files, counts, layouts, cand
+
+
+def _write_manifest(out: Path, params: dict, files: list[dict], counts: Counter, layouts: Counter,
+                    cand: int, **extra: Any) -> dict[str, Any]:
+    """The manifest of a finished dataset (``params`` as :func:`_prepare_folder` took them),
+    written last; the journal goes."""
+    stratify = params["stratified"]
     manifest = {
         "schema": "seethrough.dataset",
         "version": 1,
-        "generator_version": generator,
+        "generator_version": params["generator_version"],
         "package_version": __version__,
-        "seed": int(seed),
-        "split": split,
-        "n": n,
-        "size": list(size),
-        "families": list(families),
+        "seed": params["seed"],
+        "split": params["split"],
+        "n": params["n"],
+        "size": params["size"],
+        "families": params["families"],
         "held_out_family": HELD_OUT_FAMILY,
-        "stratified": bool(stratify),
-        "bin_quota": quota if stratify else None,
+        "stratified": stratify,
+        "bin_quota": params["bin_quota"] if stratify else None,
         "candidates_rendered": cand,
         "occlusion_bins": {"names": list(BINS), "edges": list(BIN_EDGES)},
         "chairs_per_bin": {b: int(counts[b]) for b in BINS},
         "images_per_layout": dict(sorted(layouts.items())),
-        "randomize": bool(randomize),
+        "randomize": params["randomize"],
         "files": files,
+        **extra,
     }
     write_text(out / "manifest.json", json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     (out / JOURNAL).unlink()
     return manifest
+
+
+#: The two files of one scene of a ``seethrough synth --scenes`` folder: ``NAME`` + these.
+SCENE_SUFFIX = ".scene.json"
+CAMERA_SUFFIX = ".camera.json"
+
+
+def scene_pairs(folder: str | Path) -> list[tuple[str, Path, Path]]:
+    """``(NAME, NAME.scene.json, NAME.camera.json)`` of every scene in ``folder``, by name.
+
+    Raises
+    ------
+    ValueError
+        Where ``folder`` is not a folder, holds no scene, or a scene or camera file lacks its
+        partner (naming it).
+    """
+    d = Path(folder)
+    if not d.is_dir():
+        raise ValueError(f"{d}: not a folder")
+    scenes = {f.name[: -len(SCENE_SUFFIX)]: f for f in d.glob(f"*{SCENE_SUFFIX}") if f.is_file()}
+    cams = {f.name[: -len(CAMERA_SUFFIX)]: f for f in d.glob(f"*{CAMERA_SUFFIX}") if f.is_file()}
+    for a, b, other in ((scenes, cams, CAMERA_SUFFIX), (cams, scenes, SCENE_SUFFIX)):
+        lone = sorted(set(a) - set(b))
+        if lone:
+            raise ValueError(f"{a[lone[0]]}: no {lone[0]}{other} beside it (each scene needs "
+                             f"NAME{SCENE_SUFFIX} and NAME{CAMERA_SUFFIX})")
+    if not scenes:
+        raise ValueError(f"{d}: no scenes (NAME{SCENE_SUFFIX} with NAME{CAMERA_SUFFIX})")
+    return [(n, scenes[n], cams[n]) for n in sorted(scenes)]
+
+
+def load_scenes(folder: str | Path) -> list[tuple[str, Scene, Camera]]:
+    """The scenes and cameras of a ``--scenes`` folder (:func:`scene_pairs`), validated.
+
+    Both files are the documented schema (``seethrough.scene``, ``seethrough.camera``;
+    :func:`~seethrough_pgm.world.schema.load_scene` and ``load_camera``, so a mockup or an
+    annotation is accepted too); every object's ``model_id`` must rebuild a model.
+
+    Raises
+    ------
+    ValueError
+        From :func:`scene_pairs`; :class:`~seethrough_pgm.world.schema.SchemaError` (a
+        ``ValueError``) naming the file and the offending field or value.
+    """
+    out = []
+    for name, sp, cp in scene_pairs(folder):
+        scene = _named(sp, load_scene)
+        if isinstance(scene, Mockup):  # a mockup renders as its scene
+            scene = scene.to_scene()
+        for i, o in enumerate(scene.objects):
+            try:
+                model_from_id(o.model_id)
+            except ValueError as exc:
+                raise SchemaError(f"{sp}: scene.objects[{i}].model_id: {exc}") from None
+        out.append((name, scene, _named(cp, load_camera)))
+    return out
+
+
+def _named(path: Path, load: Callable[[Path], Any]) -> Any:
+    """``load(path)``, its SchemaError naming ``path``."""
+    try:
+        return load(path)
+    except SchemaError as exc:
+        msg = str(exc)
+        raise SchemaError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None
+
+
+def write_scenes(out: str | Path, folder: str | Path, seed: int = 0,
+                 size: tuple[int, int] | None = None, randomize: bool = True, progress: bool = True,
+                 log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Render the scenes of ``folder`` (``NAME.scene.json`` + ``NAME.camera.json`` pairs) into a
+    dataset at ``out``: the images, annotations, depth, masks and manifest
+    :func:`write_dataset` writes, by the same code (crash-safe, resumable, same bytes for the
+    same inputs), so ``seethrough evaluate`` scores it.
+
+    Scene ``k`` (by name) is image ``k``, rendered with the appearance seed
+    ``image_seed(seed, "none", k)`` (:func:`~seethrough_pgm.synth.render.render_image`:
+    objects entirely out of view leave the annotation); the manifest lists each image's
+    ``scene`` name and records the folder, the names and a digest of the input files.
+
+    Parameters
+    ----------
+    out : path
+    folder : path
+        The scenes (see :func:`load_scenes`).
+    seed : int
+        Appearance seed of the dataset.
+    size : (width, height), optional
+        Render every scene at this size (each camera resized to it); default each camera's own.
+    randomize : bool
+        Domain randomisation of appearance.
+    log : callable, optional
+        Told (one line) when an earlier dataset in ``out`` is replaced.
+
+    Raises
+    ------
+    ValueError
+        For a bad folder or file (:func:`load_scenes`), or a scene beyond the renderer's caps.
+    FileExistsError
+        As :func:`write_dataset`.
+    """
+    log = log or (lambda line: None)
+    pairs = scene_pairs(folder)
+    scenes = load_scenes(folder)
+    n = len(scenes)
+    if n > _SEED_STRIDE:
+        raise ValueError(f"{folder}: {n} scenes; at most {_SEED_STRIDE} per dataset")
+    for (_, _, cp), (_, _, cam) in zip(pairs, scenes, strict=True):
+        W, H = size or cam.size
+        if W * H > MAX_RENDER_PIXELS:
+            raise ValueError(f"{cp}: {W}x{H} is {W * H / 1e6:.1f} Mpx; renders may have at most "
+                             f"{MAX_RENDER_PIXELS / 1e6:.1f} Mpx (3840x2160)")
+    digest = hashlib.sha256()
+    for _, sp, cp in pairs:
+        for f in (sp, cp):
+            digest.update(f"{f.name}\0".encode())
+            digest.update(hashlib.sha256(f.read_bytes()).digest())
+    sizes = {tuple(size) if size is not None else tuple(cam.size) for _, _, cam in scenes}
+    layouts = sorted({sc.layout for _, sc, _ in scenes if sc.layout})
+    params = {"generator_version": GENERATOR_VERSION, "seed": int(seed), "split": "none", "n": n,
+              "size": list(sizes.pop()) if len(sizes) == 1 else None, "families": layouts,
+              "stratified": False, "bin_quota": None, "randomize": bool(randomize),
+              "scenes_sha256": digest.hexdigest()}
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    done = _prepare_folder(out, params, log)
+    if isinstance(done, dict):  # already complete with these arguments
+        return done
+
+    def draw(k: int) -> tuple[int, RenderResult, dict]:
+        name, scene, camera = scenes[k]
+        s = image_seed(seed, "none", k)
+        try:
+            res = render_image(scene, camera, s, size=size, randomize=randomize)
+        except ValueError as exc:  # the renderer's caps (fragments), before it rasterises
+            raise ValueError(f"{pairs[k][1]}: {exc}") from None
+        return s, res, {"scene": name}
+
+    files, counts, per_layout, cand = _write_images(out, done, n, draw, lambda *a: True,
+                                                    "synth scenes", progress)
+    return _write_manifest(out, params, files, counts, per_layout, cand,
+                           scenes={"folder": str(folder), "names": [s[0] for s in scenes]},
+                           scenes_sha256=params["scenes_sha256"])
 
 
 def _owned_files(out: Path) -> list[Path]:
@@ -271,8 +460,9 @@ def _read_journal(path: Path) -> tuple[dict | None, list[dict]]:
 
 
 def _manifest_params(m: dict) -> dict:
-    return {k: m.get(k) for k in ("generator_version", "seed", "split", "n", "size", "families",
-                                  "stratified", "bin_quota", "randomize")}
+    keys = ("generator_version", "seed", "split", "n", "size", "families", "stratified",
+            "bin_quota", "randomize") + (("scenes_sha256",) if "scenes_sha256" in m else ())
+    return {k: m.get(k) for k in keys}
 
 
 def _prepare_folder(out: Path, params: dict, log) -> dict | list[dict]:

@@ -71,6 +71,7 @@ __all__ = [
     "render_scene",
     "sample_view",
     "sample_image",
+    "render_image",
     "draw_keypoints",
 ]
 
@@ -607,9 +608,30 @@ def sample_image(seed: int, size: tuple[int, int] = (320, 240), families=None,
     rng = np.random.default_rng([int(seed), 1])
     scene, cam = sample_view(rng, size, families=families, family=family, pool=pool)
     scene = Scene(scene.objects, scene.room, scene.layout, int(seed))
-    # The appearance comes from the seed alone, so `seethrough render ANN.json ANN.json
-    # --seed render_seed` re-renders the image (dropped out-of-view objects aside).
-    res = render_scene(scene, cam, rng=int(seed), randomize=randomize)
+    return render_image(scene, cam, seed, randomize=randomize)
+
+
+def render_image(scene: Scene, camera: Camera, seed: int, size: tuple[int, int] | None = None,
+                 randomize: bool = True) -> RenderResult:
+    """One annotated dataset image of a given scene and camera, as :func:`sample_image` makes
+    its own (and ``seethrough synth --scenes`` a user's).
+
+    The appearance comes from ``seed`` alone (recorded as the annotation's ``seed`` and
+    ``render_seed``), so ``seethrough render ANN.json ANN.json --seed render_seed`` re-renders
+    the image; objects entirely out of view are dropped from the annotation's scene.
+
+    Parameters
+    ----------
+    scene : Scene
+    camera : Camera
+    seed : int
+        Appearance seed (materials, textures, light, noise, blur, JPEG).
+    size : (width, height), optional
+        Render at this size (the camera is resized to it).
+    randomize : bool
+        Domain randomisation; False gives a fixed plain look.
+    """
+    res = render_scene(scene, camera, rng=int(seed), size=size, randomize=randomize)
     res = _drop_out_of_view(res)
     a = res.annotation
     ann = Annotation(a.scene, a.camera, a.objects, a.image, int(seed),
