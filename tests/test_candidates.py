@@ -225,6 +225,32 @@ def test_candidates_record(chair, cam):
     # source indexes the caller's peak lists
     for (ka, ia), (kb, ib) in c.source[:5]:
         assert ka != kb and ia < len(pk[ka]) and ib < len(pk[kb])
+    # what inference reads: the loss, boxes around the fitted keypoints, the class
+    from seethrough_pgm.world.boxes import box_from_points
+
+    np.testing.assert_array_equal(c.loss, np.where(np.isfinite(c.L), c.L, c.L_init))
+    np.testing.assert_array_equal(c.boxes, box_from_points(c.keypoints_3d, c.theta))
+    np.testing.assert_array_equal(c.select([2, 0]).boxes, c.boxes[[2, 0]])
+    assert c.name == "chair" and Candidates.empty("chair", 8, 2).name == ""
+    assert not c.boxes.flags.writeable
+
+
+def test_package_keeps_the_old_module_names():
+    import importlib
+
+    for mod, names in {
+        "seethrough_pgm.candidates.config": ["CandidateConfig"],
+        "seethrough_pgm.candidates.record": ["Candidates", "CandidateBlock"],
+        "seethrough_pgm.candidates.fit": ["solve_pairs", "reference_pair_fit", "_lm", "_Model", "_bilinear"],
+        "seethrough_pgm.candidates.proposals": ["propose_pairs", "pair_problems", "pair_index",
+                                                "heatmaps_from_peaks", "_class_peaks", "_depth_factors"],
+        "seethrough_pgm.candidates.refine": ["refine_candidates", "_prior_arrays"],
+        "seethrough_pgm.candidates.rank": ["_merge", "_coverage_rank", "_explained_away"],
+        "seethrough_pgm.candidates.generate": ["generate_candidates"],
+    }.items():
+        m = importlib.import_module(mod)
+        for n in names:
+            assert getattr(C, n) is getattr(m, n), (mod, n)
 
 
 def test_deterministic(chair, cam):
