@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from seethrough_pgm.camera import Camera
+from seethrough_pgm.candidates import Candidates
 from seethrough_pgm.config import InferenceConfig
 from seethrough_pgm.geometry import object_to_world
-from seethrough_pgm.candidates import Candidates
 from seethrough_pgm.inference import (
     CandidateBlock,
     build_graph,
