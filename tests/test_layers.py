@@ -40,8 +40,9 @@ LAYERS: tuple[tuple[tuple[str, ...], ...], ...] = (
 )
 # The package root (``__version__`` only) may be imported from anywhere.
 FREE = {"seethrough_pgm"}
-# Where an internal import inside a function is allowed: the CLI's lazy subcommands.
-LAZY_OK = ("seethrough_pgm.cli",)
+# Where an internal import inside a function is allowed: the CLI's lazy subcommands, and the
+# solver registry's plugins (a solver module loads when it is first asked for).
+LAZY_OK = ("seethrough_pgm.cli", "solvers")
 
 
 def module_name(path: Path) -> str:
@@ -136,7 +137,7 @@ def imports(name: str) -> list[tuple[int, str, bool]]:
 
 
 def real_modules() -> list[str]:
-    return [m for m, p in FILES.items() if not is_alias(p)]
+    return [m for m, p in FILES.items() if not is_alias(p) and m not in FREE]
 
 
 def test_every_module_has_a_layer():
@@ -157,6 +158,8 @@ def test_imports_go_down_the_layers():
             if t in FREE or t not in FILES and t.rsplit(".", 1)[0] not in FILES:
                 continue
             target = t if t in FILES else t.rsplit(".", 1)[0]
+            if is_alias(FILES[target]) or target in FREE:
+                continue  # old paths: test_nothing_inside_imports_an_old_path
             lt, gt = place(target)
             if lt > lm or (lt == lm and gt != gm):
                 bad.append(f"{FILES[m].relative_to(ROOT)}:{line} imports {t}")
