@@ -25,6 +25,7 @@ from factors import FactorGraph
 __all__ = [
     "FAMILIES",
     "GeometricInstance",
+    "STUDY_SIZES",
     "chairs",
     "chairs_instance",
     "make",
@@ -512,6 +513,19 @@ FAMILIES = {
     "pedigree": pedigree,
     "potts": potts_grid,
     "protein": protein,
+}
+
+
+#: Three sizes per family for studies (``solvers.study`` uses them when no sizes are given):
+#: small enough that the exact solvers finish most in seconds, large enough to separate them.
+STUDY_SIZES = {
+    "chairs": (100, 300, 1000),
+    "random": (10, 30, 100),
+    "third_order": (20, 50, 100),
+    "surface": (60, 120, 200),
+    "pedigree": (100, 300, 1000),
+    "potts": (100, 400, 900),
+    "protein": (20, 40, 60),
 }
 
 

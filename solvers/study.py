@@ -41,6 +41,8 @@ from .base import UnsupportedGraph
 
 __all__ = [
     "Task",
+    "family_summary",
+    "parse_variant",
     "instances",
     "load_results",
     "plot_study",
@@ -69,6 +71,7 @@ class Task:
     time_limit: float
     memory_mb: int
     params: str = ""  # the solver's extra parameters as sorted JSON ("" for none)
+    variant: str = ""  # the label of a named setting (``cpsat:num_workers=8``); "" = solver
 
     @property
     def key(self) -> str:
@@ -83,8 +86,45 @@ class Task:
         return json.loads(self.params) if self.params else {}
 
 
-def instances(family: str, sizes: Sequence[int], seeds: Sequence[int]) -> list[tuple[str, str, int]]:
-    """``(family, instance, seed)`` triples for a family spec."""
+def parse_variant(spec: str) -> tuple[str, dict]:
+    """A solver setting as one string: ``"cpsat:num_workers=8,linearization_level=2"`` ->
+    ``("cpsat", {"num_workers": 8, "linearization_level": 2})``; values are JSON where they
+    parse (``8``, ``0.5``, ``true``/``false``, ``null``; ``True``/``False``/``None`` too), else
+    strings.
+
+    Examples
+    --------
+    >>> parse_variant("hybrid:probe=false,max_width=12")
+    ('hybrid', {'probe': False, 'max_width': 12})
+    >>> parse_variant("icm")
+    ('icm', {})
+    """
+    name, _, rest = str(spec).partition(":")
+    params: dict = {}
+    for part in filter(None, (p.strip() for p in rest.split(","))):
+        k, eq, v = part.partition("=")
+        if not eq or not k.strip():
+            raise ValueError(f"solver setting {spec!r}: expected key=value, got {part!r}")
+        v = v.strip()
+        v = {"True": "true", "False": "false", "None": "null"}.get(v, v)
+        try:
+            params[k.strip()] = json.loads(v)
+        except ValueError:
+            params[k.strip()] = v
+    return name.strip(), params
+
+
+def instances(family: str, sizes: Sequence[int] | None, seeds: Sequence[int]) -> list[tuple[str, str, int]]:
+    """``(family, instance, seed)`` triples for a family spec: one family, several separated by
+    commas, or ``all`` (every family of :data:`solvers.families.FAMILIES`); ``sizes`` None takes
+    each family's :data:`solvers.families.STUDY_SIZES`."""
+    from .families import FAMILIES, STUDY_SIZES
+
+    if family == "all" or ("," in family and not family.startswith(("uai:", "scenes:"))):
+        names = sorted(FAMILIES) if family == "all" else [f.strip() for f in family.split(",") if f.strip()]
+        return [t for f in names for t in instances(f, sizes, seeds)]
+    if sizes is None and family in STUDY_SIZES:
+        sizes = STUDY_SIZES[family]
     if family.startswith(("uai:", "scenes:")):
         kind, d = family.split(":", 1)
         root = Path(d)
@@ -94,8 +134,6 @@ def instances(family: str, sizes: Sequence[int], seeds: Sequence[int]) -> list[t
         if not files:
             raise FileNotFoundError(f"{kind}: no .uai files in {d}")
         return [(kind, str(f), 0) for f in files]
-    from .families import FAMILIES
-
     if family not in FAMILIES:
         raise KeyError(f"unknown family {family!r}; known: {sorted(FAMILIES)}, uai:DIR, scenes:DIR")
     return [(family, str(int(s)), int(seed)) for s in sizes for seed in seeds]
@@ -119,15 +157,21 @@ def run_task(task: Task) -> dict:
 
     rec = _head(task)
     try:
+        t_imp = time.perf_counter()
         from . import get
 
+        cls = get(task.solver)
+        cls.is_available()  # imports the optional back-end: import time, not solve time
+        _import_backend(task.solver)
+        t_build = time.perf_counter()
         g = _build(task.family, task.instance, task.seed).compile()
         rec["n"] = int(g.n_variables)
-        cls = get(task.solver)
+        rec["import_s"] = t_build - t_imp
         params = task.solver_params()
         if "time_limit" in cls.param_names():
             params["time_limit"] = task.time_limit
         t0 = time.perf_counter()
+        rec["build_s"] = t0 - t_build
         r = cls(**params).solve(g)
         rec.update(
             wall_time=time.perf_counter() - t0,
@@ -147,6 +191,21 @@ def run_task(task: Task) -> dict:
     return rec
 
 
+def _import_backend(name: str) -> None:
+    """Import the back-ends a solver loads lazily inside ``solve`` (CP-SAT, HiGHS) and the
+    nested solvers of the hybrids, so their import is counted in ``import_s``."""
+    mods = {"cpsat": ["ortools.sat.python.cp_model"], "milp": ["scipy.optimize"],
+            "hybrid": ["ortools.sat.python.cp_model", "scipy.optimize"],
+            "decompose": ["ortools.sat.python.cp_model"], "icm": ["ortools.sat.python.cp_model"]}
+    import importlib
+
+    for m in mods.get(name, []) + ["ortools.sat.python.cp_model"]:  # the feasibility check's
+        try:
+            importlib.import_module(m)
+        except ImportError:
+            pass
+
+
 def _num(x):
     if x is None:
         return None
@@ -156,7 +215,8 @@ def _num(x):
 
 def _head(t: Task) -> dict:
     rec = {"key": t.key, "family": t.family, "instance": t.instance, "seed": t.seed,
-           "solver": t.solver, "repeat": t.repeat, "time_limit": t.time_limit}
+           "solver": t.solver, "variant": t.variant or t.solver, "repeat": t.repeat,
+           "time_limit": t.time_limit}
     if t.params:
         rec["params"] = t.solver_params()
     return rec
@@ -334,11 +394,14 @@ def run_study(
     Parameters
     ----------
     family : str
-        ``chairs``, ``random``, ``uai:DIR`` or ``scenes:DIR``.
-    sizes : sequence of int
-        Instance sizes (ignored for file families).
+        A family of :data:`solvers.families.FAMILIES`, several separated by commas, ``all``,
+        ``uai:DIR`` or ``scenes:DIR``.
+    sizes : sequence of int or None
+        Instance sizes (ignored for file families); None: each family's ``STUDY_SIZES``.
     solvers : sequence of str
-        Registered solver names.
+        Registered solver names or named settings ``name:key=value,...`` (see
+        :func:`parse_variant`), e.g. ``["cpsat", "cpsat:num_workers=8", "hybrid:probe=true"]``;
+        each is its own row of the summaries.
     out : path
         Output folder (created).
     time_limit : float
@@ -364,7 +427,8 @@ def run_study(
     """
     from . import registered
 
-    unknown = [s for s in solvers if s not in registered()]
+    specs = [(sp_, *parse_variant(sp_)) for sp_ in solvers]
+    unknown = [name for _, name, _ in specs if name not in registered()]
     if unknown:
         raise KeyError(f"unknown solver(s) {unknown}; registered: {registered()}")
     if not (isinstance(time_limit, (int, float)) and np.isfinite(time_limit) and time_limit > 0):
@@ -372,21 +436,27 @@ def run_study(
     from . import get
 
     sp = {k: dict(v) for k, v in (solver_params or {}).items()}
-    for name, ps in sp.items():
-        if name not in solvers:
+    names = [name for _, name, _ in specs]
+    for name in sp:
+        if name not in names:
             raise KeyError(f"solver_params for {name!r}, which is not among the solvers {list(solvers)}")
+    merged = {}
+    for label, name, vp in specs:
+        ps = {**sp.get(name, {}), **vp}
         get(name)(**ps).validate_params()  # a bad value fails here, not in every run
+        merged[label] = (name, ps)
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / RESULTS
     done = {r["key"] for r in load_results(path)}
-    pjson = {s: (json.dumps(sp[s], sort_keys=True) if sp.get(s) else "") for s in solvers}
+    pjson = {lab: (json.dumps(ps, sort_keys=True) if ps else "") for lab, (_, ps) in merged.items()}
     tasks = [
-        Task(f, inst, seed, s, rep, float(time_limit), int(memory_mb), pjson[s])
+        Task(f, inst, seed, merged[lab][0], rep, float(time_limit), int(memory_mb), pjson[lab],
+             "" if lab == merged[lab][0] else lab)
         for f, inst, seed in instances(family, sizes, seeds)
-        for s in solvers
+        for lab in merged
         for rep in range(repeats)
     ]
     todo = [t for t in tasks if t.key not in done]
@@ -414,7 +484,11 @@ def run_study(
     rows = summarize(recs)
     md, cs = out / "summary.md", out / "summary.csv"
     write_summary(rows, md, cs)
+    frows = family_summary(recs)
+    fmd = out / "summary_families.md"
+    write_family_summary(frows, fmd, out / "summary_families.csv")
     res = {"results": str(path), "summary_md": str(md), "summary_csv": str(cs), "rows": rows,
+           "family_rows": frows, "summary_families_md": str(fmd),
            "skipped": len(tasks) - len(todo), "ran": len(todo)}
     if plots:
         res.update(plot_study(recs, out))
@@ -472,7 +546,7 @@ def summarize(recs: list[dict]) -> list[dict]:
     best_e, best_b = _references(recs)
     groups: dict = {}
     for r in recs:
-        groups.setdefault((r["family"], r["instance"], r["solver"]), []).append(r)
+        groups.setdefault((r["family"], r["instance"], _label(r)), []).append(r)
     rows = []
     for (fam, inst, solver), rs in sorted(groups.items(), key=lambda kv: (kv[0][0], _sortkey(kv[0][1]), kv[0][2])):
         times = [r["wall_time"] for r in rs if "wall_time" in r]
@@ -540,9 +614,119 @@ def write_summary(rows: list[dict], md_path, csv_path) -> None:
     Path(md_path).write_text("\n".join(lines) + "\n")
 
 
+def _label(r: dict) -> str:
+    """The row label of a record: its named setting, else the solver."""
+    return r.get("variant") or r["solver"]
+
+
+def time_to_best(r: dict, best: float, rel: float = 1e-6) -> float | None:
+    """Seconds until the run's trace first reaches ``best`` (within ``rel``), else None.
+
+    Where the trace never shows it but the final energy is the best, the wall time.
+    """
+    tol = rel * max(1.0, abs(best))
+    for t, e, _ in r.get("trace") or []:
+        e = _f(e)
+        if e is not None and e <= best + tol:
+            return float(t)
+    e = _f(r.get("energy"))
+    if e is not None and e <= best + tol and "wall_time" in r:
+        return float(r["wall_time"])
+    return None
+
+
+def family_summary(recs: list[dict]) -> list[dict]:
+    """OpenGM's table per (family, setting): over every instance and repeat, the mean energy,
+    the mean bound (runs with one), best % (runs reaching the best energy known of their
+    instance), verified-optimal % (``OPTIMAL``), mean solve time, mean time to the best energy,
+    mean build and import times (kept out of the solve time), and the refusals with the reason.
+    """
+    best_e, _ = _references(recs)
+    groups: dict = {}
+    for r in recs:
+        groups.setdefault((r["family"], _label(r)), []).append(r)
+    rows = []
+    for (fam, lab), rs in sorted(groups.items()):
+        ok = [r for r in rs if r.get("status") is not None]
+        es = [_f(r.get("energy")) for r in ok]
+        es = [e for e in es if e is not None and np.isfinite(e)]
+        bs = [_f(r.get("bound")) for r in ok]
+        bs = [b for b in bs if b is not None and np.isfinite(b)]
+        best = [r for r in ok if (r["family"], r["instance"], r["seed"]) in best_e
+                and time_to_best(r, best_e[(r["family"], r["instance"], r["seed"])]) is not None]
+        ttb = [time_to_best(r, best_e[(r["family"], r["instance"], r["seed"])]) for r in best]
+        refused = sorted({r.get("error", "")[:160] for r in rs if r.get("error_kind") == "unsupported"})
+        errors = sorted({r.get("error_kind") for r in rs if r.get("status") is None
+                         and r.get("error_kind") != "unsupported"})
+
+        def mean(v):
+            return float(np.mean(v)) if v else None
+
+        rows.append({
+            "family": fam, "solver": lab, "runs": len(rs), "solved": len(ok),
+            "mean_energy": mean(es), "mean_bound": mean(bs),
+            "best_pct": 100.0 * len(best) / len(rs) if rs else None,
+            "verified_pct": 100.0 * sum(r.get("status") == "OPTIMAL" for r in rs) / len(rs) if rs else None,
+            "mean_time": mean([r["wall_time"] for r in ok if "wall_time" in r]),
+            "mean_time_to_best": mean(ttb),
+            "mean_build_s": mean([r["build_s"] for r in rs if "build_s" in r]),
+            "mean_import_s": mean([r["import_s"] for r in rs if "import_s" in r]),
+            "left_out": "; ".join(refused + [f"error:{e}" for e in errors]),
+        })
+    return rows
+
+
+def write_family_summary(rows: list[dict], md_path, csv_path) -> None:
+    """The per-family table (see :func:`family_summary`) as markdown and CSV."""
+    cols = ["family", "solver", "runs", "mean_energy", "mean_bound", "best_pct", "verified_pct",
+            "mean_time", "mean_time_to_best", "mean_build_s", "mean_import_s", "left_out"]
+    with open(csv_path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow(r)
+
+    def fmt(v, c):
+        if v is None or v == "":
+            return "-"
+        if c.endswith("_pct"):
+            return f"{v:.0f}%"
+        if isinstance(v, float):
+            return f"{v:.4g}" if "time" in c or c.endswith("_s") else f"{v:.4f}"
+        return str(v).replace("|", "/")
+
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        lines.append("| " + " | ".join(fmt(r[c], c) for c in cols) + " |")
+    Path(md_path).write_text("\n".join(lines) + "\n")
+
+
+def _curve(r: dict, grid: np.ndarray, best: float, which: int) -> np.ndarray:
+    """A run's trace (energy ``which=1`` or bound ``which=2``) as a step function on ``grid``,
+    relative to ``best``: ``(e - best) / |best|`` or ``(best - b) / |best|``; NaN before the
+    first value. A single trace point is a step from its time on."""
+    out = np.full(len(grid), np.nan)
+    den = max(abs(best), 1e-12)
+    for t, *vals in r.get("trace") or []:
+        v = _f(vals[which - 1])
+        if v is None or not np.isfinite(v):
+            continue
+        g = (v - best) / den if which == 1 else (best - v) / den
+        out[grid >= float(t)] = max(g, 1e-9)
+    return out
+
+
 def plot_study(recs: list[dict], out) -> dict:
-    """Anytime curves (relative energy gap vs time, from the traces) and a performance
-    profile (fraction of instances a solver reaches the best energy within tau x the fastest)."""
+    """Plots of a study:
+
+    - ``curves.png``: per (family, size), each setting's mean relative energy gap (solid) and
+      bound gap (dashed) to the best energy known, against time, averaged over the instances
+      and repeats of that size (a run counts from its first trace point on);
+    - ``profile.png``: performance profile on the time to the best energy (from the traces,
+      not the total run time): the fraction of instances a setting reaches the best energy
+      within tau times the fastest setting's time to it;
+    - ``anytime.png``: kept for older readers, the same as ``curves.png``.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -550,69 +734,106 @@ def plot_study(recs: list[dict], out) -> dict:
 
     out = Path(out)
     best_e, _ = _references(recs)
-    solvers = sorted({r["solver"] for r in recs})
-    insts = sorted({(r["family"], r["instance"], r["seed"]) for r in recs}, key=lambda k: (k[0], _sortkey(k[1]), k[2]))
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    colors = {s: f"C{i % 10}" for i, s in enumerate(solvers)}
-    shown = set()
-    last = [i for i in insts if i in best_e][-1:] if best_e else []
-    for r in recs:
-        ik = (r["family"], r["instance"], r["seed"])
-        if ik not in last or not r.get("trace"):
-            continue
-        t = np.array([p[0] for p in r["trace"]], dtype=float)
-        e = np.array([_f(p[1]) for p in r["trace"]], dtype=float)
-        ok = np.isfinite(e)
-        if not ok.any():
-            continue
-        gap = np.maximum((e[ok] - best_e[ik]) / max(abs(best_e[ik]), 1e-12), 1e-9)
-        lab = None if r["solver"] in shown else r["solver"]
-        shown.add(r["solver"])
-        ax.step(np.maximum(t[ok], 1e-4), gap, where="post", color=colors[r["solver"]], label=lab)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("relative energy gap to best known")
-    if last:
-        ax.set_title(f"anytime: {last[0][0]} {last[0][1]} (seed {last[0][2]})")
-    if shown:
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    anytime = out / "anytime.png"
-    fig.savefig(anytime, dpi=110)
+    labels = sorted({_label(r) for r in recs})
+    colors = {s: f"C{i % 10}" for i, s in enumerate(labels)}
+    panels = sorted({(r["family"], r["instance"]) for r in recs}, key=lambda k: (k[0], _sortkey(k[1])))
+    tmax = max([float(r["trace"][-1][0]) for r in recs if r.get("trace")] + [1e-3])
+    grid = np.logspace(-4, np.log10(max(tmax, 1e-3)) + 0.05, 120)
+    ncol = 3
+    nrow = max(1, (len(panels) + ncol - 1) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.2 * nrow), squeeze=False)
+    for ax, (fam, inst) in zip(axes.ravel(), panels, strict=False):
+        for lab in labels:
+            rs = [r for r in recs if r["family"] == fam and r["instance"] == inst and _label(r) == lab
+                  and (r["family"], r["instance"], r["seed"]) in best_e and r.get("trace")]
+            if not rs:
+                continue
+            for which, style in ((1, "-"), (2, "--")):
+                curves = np.array([_curve(r, grid, best_e[(r["family"], r["instance"], r["seed"])], which)
+                                   for r in rs])
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    m = np.nanmean(curves, axis=0)
+                if np.isfinite(m).any():
+                    ax.step(grid, m, where="post", ls=style, color=colors[lab],
+                            label=lab if which == 1 else None)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_title(f"{fam} {inst}", fontsize=9)
+        ax.set_xlabel("time [s]", fontsize=8)
+        ax.set_ylabel("rel. gap (energy -, bound --)", fontsize=8)
+    for ax in axes.ravel()[len(panels):]:
+        ax.axis("off")
+    h, lab_ = [], []
+    for ax in axes.ravel():
+        for hh, ll in zip(*ax.get_legend_handles_labels(), strict=True):
+            if ll not in lab_:
+                h.append(hh)
+                lab_.append(ll)
+    if h:
+        fig.legend(h, lab_, loc="lower center", ncol=min(6, len(h)), fontsize=8)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    curves_png = out / "curves.png"
+    fig.savefig(curves_png, dpi=100)
+    fig.savefig(out / "anytime.png", dpi=100)
     plt.close(fig)
-    # performance profile on time to best energy (within 1e-6 relative)
-    tmat = np.full((len(insts), len(solvers)), np.inf)
+    insts = sorted({(r["family"], r["instance"], r["seed"]) for r in recs})
+    tmat = np.full((len(insts), len(labels)), np.inf)
     for r in recs:
         ik = (r["family"], r["instance"], r["seed"])
-        e = _f(r.get("energy"))
-        if ik not in best_e or e is None or "wall_time" not in r:
+        if ik not in best_e:
             continue
-        if e <= best_e[ik] + 1e-6 * max(1.0, abs(best_e[ik])):
-            i, j = insts.index(ik), solvers.index(r["solver"])
-            tmat[i, j] = min(tmat[i, j], max(r["wall_time"], 1e-6))
+        t = time_to_best(r, best_e[ik])
+        if t is not None:
+            i, j = insts.index(ik), labels.index(_label(r))
+            tmat[i, j] = min(tmat[i, j], max(t, 1e-6))
     fig, ax = plt.subplots(figsize=(6, 4))
     best_t = tmat.min(axis=1, keepdims=True)
     ratio = tmat / np.where(np.isfinite(best_t), best_t, np.inf)
     taus = np.logspace(0, 4, 200)
-    for j, s in enumerate(solvers):
+    for j, s_ in enumerate(labels):
         frac = [(ratio[:, j] <= tau).mean() for tau in taus]
-        ax.step(taus, frac, where="post", color=colors[s], label=s)
+        ax.step(taus, frac, where="post", color=colors[s_], label=s_)
     ax.set_xscale("log")
-    ax.set_xlabel("tau (time / fastest time to the best energy)")
+    ax.set_xlabel("tau (time to best / fastest time to best)")
     ax.set_ylabel("fraction of instances")
     ax.set_ylim(0, 1.02)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     fig.tight_layout()
     profile = out / "profile.png"
     fig.savefig(profile, dpi=110)
     plt.close(fig)
-    return {"anytime_png": str(anytime), "profile_png": str(profile)}
+    return {"anytime_png": str(out / "anytime.png"), "curves_png": str(curves_png),
+            "profile_png": str(profile)}
+
+
+def study_main(argv=None) -> int:
+    """``python -m solvers.study --families all --solvers hybrid cpsat:num_workers=2 ...``"""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m solvers.study", description="A solver study.")
+    ap.add_argument("--families", default="all", help="comma-separated families, or all")
+    ap.add_argument("--sizes", type=int, nargs="*", default=None,
+                    help="instance sizes (default: each family's STUDY_SIZES)")
+    ap.add_argument("--solvers", nargs="+", required=True, help="names or name:key=value,...")
+    ap.add_argument("--time-limit", type=float, default=10.0)
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--memory-mb", type=int, default=4096)
+    ap.add_argument("--out", required=True)
+    a = ap.parse_args(argv)
+    res = run_study(a.families, a.sizes or None, a.solvers, out=a.out, time_limit=a.time_limit,
+                    repeats=a.repeats, seeds=a.seeds, workers=a.workers, memory_mb=a.memory_mb)
+    print(Path(res["summary_families_md"]).read_text())
+    return 0
 
 
 def _main(argv=None) -> int:  # pragma: no cover - the run process of _Proc
     """``python -m solvers.study --run-task TASK_JSON OUT``: one run, its record to OUT."""
     args = sys.argv[1:] if argv is None else argv
+    if args and args[0] != "--run-task":
+        return study_main(args)
     if len(args) != 3 or args[0] != "--run-task":
         print("usage: python -m solvers.study --run-task TASK_JSON OUT", file=sys.stderr)
         return 2

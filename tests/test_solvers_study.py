@@ -108,3 +108,38 @@ def test_overrunning_run_is_killed_and_recorded(tmp_path, monkeypatch):
     (rec,) = load_results(res["results"])
     assert rec["status"] is None and rec["error_kind"] == "killed" and "exitcode" in rec
     assert res["rows"][0]["status"] == "error:killed"
+
+
+def test_parse_variant():
+    from solvers.study import parse_variant
+
+    assert parse_variant("cpsat:num_workers=8") == ("cpsat", {"num_workers": 8})
+    assert parse_variant("hybrid:probe=false,resolution=0.5") == ("hybrid", {"probe": False, "resolution": 0.5})
+    assert parse_variant("icm:start=zeros") == ("icm", {"start": "zeros"})
+    with pytest.raises(ValueError, match="key=value"):
+        parse_variant("icm:zeros")
+
+
+def test_variants_families_and_times(tmp_path):
+    from solvers.study import family_summary
+
+    res = run_study("pedigree,potts", [9], ["hybrid", "hybrid:dual=false", "icm:start=zeros", "qpbo"],
+                    out=tmp_path, time_limit=5, progress=False)
+    recs = load_results(res["results"])
+    assert {r["variant"] for r in recs} == {"hybrid", "hybrid:dual=false", "icm:start=zeros", "qpbo"}
+    assert all("build_s" in r and "import_s" in r for r in recs if r.get("status"))
+    rows = {(r["family"], r["solver"]): r for r in family_summary(recs)}
+    assert rows[("potts", "hybrid")]["verified_pct"] == 100.0
+    assert rows[("potts", "hybrid:dual=false")]["best_pct"] == 100.0
+    assert "binary" in rows[("potts", "qpbo")]["left_out"]  # the refusal says why
+    assert (tmp_path / "summary_families.md").read_text().startswith("| family")
+    assert (tmp_path / "curves.png").stat().st_size > 1000 and (tmp_path / "profile.png").exists()
+
+
+def test_time_to_best_reads_the_trace():
+    from solvers.study import time_to_best
+
+    r = {"trace": [[0.1, 10.0, None], [0.5, 5.0, 1.0], [2.0, 5.0, 5.0]], "energy": 5.0, "wall_time": 2.0}
+    assert time_to_best(r, 5.0) == 0.5
+    assert time_to_best({"trace": [], "energy": 5.0, "wall_time": 3.0}, 5.0) == 3.0
+    assert time_to_best({"trace": [[1.0, 7.0, None]], "energy": 7.0}, 5.0) is None
