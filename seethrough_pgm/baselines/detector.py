@@ -104,7 +104,7 @@ class CenterNetDetector:
     object_class : ObjectClass, optional
         The class lifted to; default: the shipped chair class.
     lift_model : str, optional
-        Id of the model every detection is lifted to (``synth.models.model_from_id``); default:
+        Id of the model every detection is lifted to (``objects.models.model_from_id``); default:
         the database model of ``object_class`` whose keypoints lie nearest the template mean.
         :meth:`load` takes it from the weights' meta (``"lift_model"``), and for the shipped
         weights it is :data:`SHIPPED_LIFT_MODEL`.

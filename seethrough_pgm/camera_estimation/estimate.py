@@ -110,7 +110,7 @@ def estimate_camera(
     Returns
     -------
     CameraEstimate
-        ``.camera`` is a :class:`~seethrough_pgm.camera.Camera` ready for the pipeline.
+        ``.camera`` is a :class:`~seethrough_pgm.world.camera.Camera` ready for the pipeline.
 
     Examples
     --------

@@ -83,7 +83,7 @@ class SimulatedDetector:
 
         Parameters
         ----------
-        annotation : seethrough_pgm.schema.Annotation or its JSON dict
+        annotation : seethrough_pgm.world.schema.Annotation or its JSON dict
         seed : int, optional
             Overrides the per-image seed (default: the annotation's ``seed``, else 0).
         """

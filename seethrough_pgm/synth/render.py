@@ -11,7 +11,7 @@ Depth is the camera-frame z in metres (0 where nothing is hit). The instance mas
 ``i + 1`` for ``scene.objects[i]`` and 0 for the room. Triangles crossing the near plane
 (:data:`NEAR`) are dropped; :func:`sample_image` removes such objects from its scenes first.
 
-Keypoint flags (:data:`seethrough_pgm.schema.VISIBILITY_FLAGS`): ``outside`` when the keypoint
+Keypoint flags (:data:`seethrough_pgm.world.schema.VISIBILITY_FLAGS`): ``outside`` when the keypoint
 projects outside the image or lies behind the camera; ``visible`` when a pixel within
 :data:`KEYPOINT_RADIUS` of its projection shows its own object at a depth within
 ``DEPTH_TOL + DEPTH_TOL_REL * depth`` of the keypoint's (the surface at the keypoint is seen;
@@ -355,7 +355,7 @@ def render_scene(scene: Scene, camera: Camera, rng: np.random.Generator | int | 
     Raises
     ------
     ValueError
-        Beyond :data:`MAX_RENDER_PIXELS`, :data:`seethrough_pgm.schema.MAX_SCENE_OBJECTS`,
+        Beyond :data:`MAX_RENDER_PIXELS`, :data:`seethrough_pgm.world.schema.MAX_SCENE_OBJECTS`,
         :data:`MAX_ROW_SPANS` or :data:`MAX_FRAGMENTS`, before the expensive work.
     """
     t0 = time.perf_counter()
