@@ -145,6 +145,10 @@ class Hybrid(Solver):
         components route on the whole graph (round two's behaviour).
     dual_sweeps : int
         SRMP sweeps at most (it stops earlier when the bound meets the best energy).
+    low_degree : int
+        General graphs too wide to eliminate whole: first eliminate, one after another, the
+        variables with at most this many neighbours (:func:`solvers.reduce.eliminate_low_degree`:
+        pedigree leaves, chains, trees hanging off a core); 0: none.
     """
 
     name = "hybrid"
@@ -168,7 +172,9 @@ class Hybrid(Solver):
         cpsat_deterministic_time: float | None = None,
         dual: bool = True,
         dual_sweeps: int = 200,
+        low_degree: int = 3,
     ):
+        self.low_degree = low_degree
         self.dual = dual
         self.dual_sweeps = dual_sweeps
         self.cpsat_deterministic_time = cpsat_deterministic_time
@@ -331,19 +337,50 @@ class Hybrid(Solver):
         return {"max_deterministic_time": float(self.cpsat_deterministic_time)}
 
     def _general(self, graph: CompiledGraph, init, run: Run) -> Outcome:
-        """General graphs: narrow ones by components (elimination); the rest by a primal
-        labeling at once (ICM), the SRMP dual bound with labelings decoded from it, label
-        pruning by the dual's per-label bounds, and the components route on what is left."""
+        """General graphs: first the variables of at most ``low_degree`` neighbours are
+        eliminated exactly (bucket elimination, repeatedly); then :meth:`_core` on the rest."""
+        from .feasibility import check
+
+        wit = check(graph).witness  # cached by the wrapper's check: free
+        if self.low_degree <= 0 or not graph.n_variables or _narrow(graph, self.max_width):
+            return self._core(graph, init, run, wit)
+        from .reduce import eliminate_low_degree
+
+        L = eliminate_low_degree(graph, self.low_degree)
+        if len(L.kept) == graph.n_variables:
+            return self._core(graph, init, run, wit)
+        info = {"low_degree_eliminated": int(graph.n_variables - len(L.kept))}
+        if not np.isfinite(L.constant):
+            return Outcome(graph.unary_argmin(), Status.INFEASIBLE, bound=np.inf, info=info)
+        rg = L.graph.compile()
+        hint = None
+        for c in (init, wit):
+            if c is not None and (hint is None or graph.energy(c) < graph.energy(hint)):
+                hint = c
+        if not rg.n_variables:
+            out = Outcome(np.zeros(0, np.int64), Status.OPTIMAL, bound=0.0)
+        else:
+            out = self._core(rg, None if hint is None else np.asarray(hint)[L.kept],
+                             _LiftedRun(run, L), None)
+        x = L.lift(out.labels)
+        bound = None if out.bound is None else float(out.bound) + L.constant
+        if out.status == Status.INFEASIBLE:
+            bound = np.inf
+        return Outcome(x, out.status, bound=bound, info={**out.info, **info},
+                       stop_reason=out.stop_reason)
+
+    def _core(self, graph: CompiledGraph, init, run, wit) -> Outcome:
+        """Narrow graphs by components (elimination); the rest by a primal labeling at once
+        (ICM), the SRMP dual bound with labelings decoded from it, label pruning by the dual's
+        per-label bounds, and the components route on what is left."""
         if not self.dual or not graph.n_variables or _narrow(graph, self.max_width):
             return self._components(graph, init, run)
-        from .feasibility import check
         from .icm import _ICMEngine
         from .mplp import decode, decode_sequential, dual_problem, label_bounds, run_srmp
 
         engine = _ICMEngine(graph, self.seed)
         inner = Run(graph, None, run.time_left())
         cands = [graph.unary_argmin()] + ([] if init is None else [init])
-        wit = check(graph).witness  # cached by the wrapper's check: free
         if wit is not None:
             cands.append(wit)
         best = {"x": None, "e": np.inf}
@@ -388,6 +425,18 @@ class Hybrid(Solver):
         phi, b, sweeps, _ = run_srmp(dp, run, max_sweeps=self.dual_sweeps, on_sweep=on_sweep,
                                      seed=self.seed)
         polish(phi)
+        if graph.has_hard:
+            # hard constraints: the decodings often break one; the closest feasible labeling
+            # (CP-SAT repair, a feasibility problem) of the sequential decoding, polished
+            from .feasibility import RepairStatus, repair
+
+            xd = decode_sequential(dp, phi)
+            if not graph.is_feasible(xd):
+                left = run.time_left()
+                fixed, rs = repair(graph, xd, time_limit=None if left is None else max(left, 1e-3),
+                                   seed=self.seed)
+                if rs != RepairStatus.INFEASIBLE and graph.is_feasible(fixed):
+                    consider(engine.run(fixed, 20, inner)[0])
         run.report(best["x"], bound=b)
         x, e = best["x"], best["e"]
         info = {"dual_bound": b, "dual_sweeps": sweeps}
@@ -472,6 +521,25 @@ class Hybrid(Solver):
             status = Status.FEASIBLE  # the wrapper makes it UNKNOWN if the energy is infinite
         info = {"components": int(k), "methods": methods, "quantization_error": quant}
         return Outcome(x, status=status, bound=bound, info=info, stop_reason=combine_stop(stops))
+
+
+class _LiftedRun:
+    """A :class:`Run` seen from a reduced graph: labelings reported are lifted to the
+    original, energies and bounds shifted by the eliminated part's constant."""
+
+    def __init__(self, run: Run, lowdeg) -> None:
+        self._run, self._l = run, lowdeg
+
+    def __getattr__(self, name):
+        return getattr(self._run, name)
+
+    def report(self, labels=None, *, energy=None, bound=None) -> bool:
+        c = self._l.constant
+        return self._run.report(
+            None if labels is None else self._l.lift(labels),
+            energy=None if energy is None or labels is not None else energy + c,
+            bound=None if bound is None else bound + c,
+        )
 
 
 def _max_bound(a, b):

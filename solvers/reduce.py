@@ -156,3 +156,121 @@ def restrict(graph: CompiledGraph, alive: np.ndarray) -> Restricted:
         if len(rr):
             g.add_forbidden_batch(rr[:, None], tt[:, None])
     return Restricted(g, free, dom, inv, fixed, const, bool(infeasible))
+
+
+@dataclass
+class LowDegree:
+    """What :func:`eliminate_low_degree` leaves: ``graph`` over the ``kept`` variables (in
+    order), ``constant`` (the minimum of what was eliminated away entirely, ``inf`` when
+    that part is infeasible) and the eliminations for :meth:`lift`."""
+
+    graph: FactorGraph
+    kept: np.ndarray
+    constant: float
+    steps: list
+    n: int
+
+    def lift(self, y: np.ndarray) -> np.ndarray:
+        """The original labeling: the kept variables from ``y``, the eliminated ones by
+        back-substitution (their argmin given their neighbours), in reverse order."""
+        x = np.zeros(self.n, np.int64)
+        x[self.kept] = np.asarray(y, dtype=np.int64)
+        for v, rest, am in reversed(self.steps):
+            x[v] = int(am[tuple(int(x[u]) for u in rest)]) if rest else int(am)
+        return x
+
+
+def _expand(table: np.ndarray, scope: tuple, union: tuple, sizes: dict) -> np.ndarray:
+    """``table`` over ``scope`` broadcast to the axes of ``union``."""
+    perm = sorted(range(len(scope)), key=lambda i: union.index(scope[i]))
+    t = np.transpose(table, perm)
+    shape = [sizes[u] if u in scope else 1 for u in union]
+    return t.reshape(shape)
+
+
+def eliminate_low_degree(graph: CompiledGraph, max_degree: int = 2) -> LowDegree:
+    """Bucket-eliminate, one after another, the variables with at most ``max_degree``
+    neighbours (sharing a factor or a hard constraint), updating the neighbours' degrees as
+    they go: leaves and chains of a pedigree, trees hanging off a core. Exact: the remaining
+    graph's minimum plus ``constant`` is the original minimum, and :meth:`LowDegree.lift`
+    completes its labeling optimally. Hard constraints are ``inf`` entries; a remaining table
+    with ``inf`` entries becomes a soft table plus forbidden assignments.
+    """
+    import heapq
+
+    from .elimination import graph_tables
+
+    n = graph.n_variables
+    ns = {v: int(k) for v, k in enumerate(graph.n_states.tolist())}
+    tabs: dict[tuple, np.ndarray] = {}
+    for sc, t in graph_tables(graph):
+        sc = tuple(int(u) for u in sc)
+        if sc in tabs:
+            tabs[sc] = tabs[sc] + t
+        else:
+            tabs[sc] = np.array(t, dtype=float)
+    by_var: list[set] = [set() for _ in range(n)]
+    for sc in tabs:
+        for u in sc:
+            by_var[u].add(sc)
+
+    def nbrs(v):
+        return {u for sc in by_var[v] for u in sc if u != v}
+
+    heap = [(len(nbrs(v)), v) for v in range(n)]
+    heapq.heapify(heap)
+    gone = np.zeros(n, bool)
+    steps = []
+    const = float(graph.constant)
+    while heap:
+        d, v = heapq.heappop(heap)
+        if gone[v]:
+            continue
+        nb = nbrs(v)
+        if len(nb) != d:
+            heapq.heappush(heap, (len(nb), v))
+            continue
+        if d > max_degree:
+            break
+        rest = tuple(sorted(nb))
+        union = (v,) + rest
+        total = np.zeros([ns[u] for u in union])
+        for sc in list(by_var[v]):
+            total = total + _expand(tabs.pop(sc), sc, union, ns)
+            for u in sc:
+                by_var[u].discard(sc)
+        with np.errstate(invalid="ignore"):
+            mn = total.min(axis=0)
+        am = total.argmin(axis=0)
+        steps.append((v, rest, am))
+        gone[v] = True
+        if rest:
+            if rest in tabs:
+                tabs[rest] = tabs[rest] + mn
+            else:
+                tabs[rest] = mn
+                for u in rest:
+                    by_var[u].add(rest)
+            for u in rest:
+                heapq.heappush(heap, (len(nbrs(u)), u))
+        else:
+            const += float(mn)
+    kept = np.flatnonzero(~gone)
+    pos = np.full(n, -1, np.int64)
+    pos[kept] = np.arange(len(kept))
+    g = FactorGraph()
+    if len(kept):
+        g.add_variables(len(kept), [ns[int(u)] for u in kept])
+    for sc, t in tabs.items():
+        bad = ~np.isfinite(t)
+        soft = np.where(bad, 0.0, t)
+        s2 = [int(pos[u]) for u in sc]
+        if len(sc) == 1:
+            g.add_unary(s2[0], soft)
+        elif len(sc) == 2:
+            g.add_pairwise([s2], soft[None])
+        else:
+            g.add_factor(s2, soft)
+        if bad.any():
+            g.add_forbidden(s2, np.argwhere(bad))
+    return LowDegree(g, kept, const, steps, n)

@@ -14,6 +14,8 @@ from solvers.testing import check_solver
     ("hybrid", {"max_width": 1, "milp_max_size": 3}),  # forces HiGHS / CP-SAT components
     ("hybrid", {"max_width": 0, "dual_sweeps": 3}),  # the dual route: SRMP, pruning, residual
     ("hybrid", {"max_width": 0, "dual_sweeps": 60}),
+    ("hybrid", {"max_width": 0, "dual_sweeps": 20, "low_degree": 0}),
+    ("hybrid", {"max_width": 0, "low_degree": 1}),
     ("elimination", {}),
     ("decompose", {}),
     ("decompose", {"solver": "bruteforce"}),

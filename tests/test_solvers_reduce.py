@@ -36,3 +36,34 @@ def test_pruned_state_is_not_projected():
     x = np.zeros(g.n_variables, np.int64)
     x[0] = 1
     assert R.project(x) is None
+
+
+@pytest.mark.parametrize("degree", [0, 1, 2, 3])
+def test_low_degree_elimination_is_exact(degree):
+    import solvers
+    from solvers.reduce import eliminate_low_degree
+
+    for seed in range(40):
+        g = conformance_graph(seed).compile()
+        L = eliminate_low_degree(g, degree)
+        ref = solvers.solve(g, "bruteforce")
+        rg = L.graph.compile()
+        if rg.n_variables:
+            rr = solvers.solve(rg, "bruteforce")
+            y, val = rr.labels, rr.energy + L.constant
+        else:
+            y, val = np.zeros(0, np.int64), L.constant
+        if ref.status == solvers.Status.INFEASIBLE:
+            assert np.isinf(val)
+            continue
+        assert np.isclose(val, ref.energy)
+        assert np.isclose(g.energy(L.lift(y)), ref.energy)
+
+
+def test_low_degree_shrinks_a_pedigree():
+    from solvers.families import pedigree
+    from solvers.reduce import eliminate_low_degree
+
+    g = pedigree(400, 0).compile()
+    L = eliminate_low_degree(g, 3)
+    assert len(L.kept) < 0.6 * g.n_variables
