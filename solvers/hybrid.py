@@ -149,6 +149,11 @@ class Hybrid(Solver):
         General graphs too wide to eliminate whole: first eliminate, one after another, the
         variables with at most this many neighbours (:func:`solvers.reduce.eliminate_low_degree`:
         pedigree leaves, chains, trees hanging off a core); 0: none.
+    highs_higher_order : bool
+        A wide component with more than 2 states, factors of arity >= 3 and no hard
+        constraint beyond forbidden single states goes to HiGHS (``milp``, on the model with
+        its pairwise tables absorbed into the higher-order ones) instead of CP-SAT: on the
+        surface-labelling family the LP is tight and HiGHS proves what CP-SAT does not.
     """
 
     name = "hybrid"
@@ -171,9 +176,11 @@ class Hybrid(Solver):
         parallel_min_size: int = 800,
         cpsat_deterministic_time: float | None = None,
         dual: bool = True,
-        dual_sweeps: int = 200,
+        dual_sweeps: int = 100,
         low_degree: int = 3,
+        highs_higher_order: bool = True,
     ):
+        self.highs_higher_order = highs_higher_order
         self.low_degree = low_degree
         self.dual = dual
         self.dual_sweeps = dual_sweeps
@@ -329,6 +336,21 @@ class Hybrid(Solver):
             stop = StopReason.ITERATION_LIMIT  # a CP-SAT component ran out of its work budget
         return Outcome(x, status=status, bound=bound, persistent=red.fixed.copy(), info=info,
                        stop_reason=stop)
+
+    def _highs_model(self, sub):
+        """The absorbed model for HiGHS when a wide component is multi-label, higher-order and
+        free of hard constraints beyond single states (``highs_higher_order``), else None."""
+        if not self.highs_higher_order or "milp" not in registered() or not get("milp").is_available():
+            return None
+        sub = sub if isinstance(sub, CompiledGraph) else sub.compile()
+        if sub.max_states <= 2 or sub.max_arity < 3:
+            return None
+        if len(sub.excl_vars) or len(sub.amo_vars) or any(sc.shape[1] > 1 and len(sc) for sc, _ in sub.forbidden):
+            return None
+        from .reduce import absorb_pairwise
+
+        ab = absorb_pairwise(sub)
+        return sub if ab is None else ab.compile()
 
     def _cpsat_params(self) -> dict:
         """Extra parameters of the CP-SAT components (its work limit, where set)."""
@@ -502,10 +524,18 @@ class Hybrid(Solver):
                 if whole and np.isfinite(b):
                     b += float(graph.constant)  # graph_tables leaves the constant out
             except TooWide:
-                params = {"time_limit": _left(run), "num_workers": 1, "linearization_level": 2, "seed": self.seed,
-                          **self._cpsat_params()}
-                r = get("cpsat")(**params).solve(sub, init=None if init is None else np.asarray(init)[nodes])
-                lx, st, b, meth = r.labels, r.status, r.bound, "cpsat"
+                ab = self._highs_model(sub)
+                if ab is not None:
+                    # multi-label higher-order: the LP is often tight, HiGHS proves it at the
+                    # root where CP-SAT's search stalls; pairwise tables absorbed first
+                    r = get("milp")(time_limit=_left(run)).solve(ab)
+                    meth = "milp"
+                else:
+                    params = {"time_limit": _left(run), "num_workers": 1, "linearization_level": 2,
+                              "seed": self.seed, **self._cpsat_params()}
+                    r = get("cpsat")(**params).solve(sub, init=None if init is None else np.asarray(init)[nodes])
+                    meth = "cpsat"
+                lx, st, b = r.labels, r.status, r.bound
                 stops.append(r.stop_reason)
                 quant += stated_error(r)
             x[nodes] = lx

@@ -274,3 +274,46 @@ def eliminate_low_degree(graph: CompiledGraph, max_degree: int = 2) -> LowDegree
         if bad.any():
             g.add_forbidden(s2, np.argwhere(bad))
     return LowDegree(g, kept, const, steps, n)
+
+
+def absorb_pairwise(graph: CompiledGraph) -> FactorGraph | None:
+    """The same energy with every pairwise table added into a higher-order table holding both
+    its variables (fewer factors and marginalisation rows for an LP: HiGHS proves the
+    surface-labelling instances about twice as fast). Hard constraints are copied as they are.
+    None when there is nothing to absorb or the variables' state counts differ."""
+    from .mplp import _absorb, _merge
+
+    K = int(graph.max_states)
+    if not graph.n_variables or not np.all(graph.n_states == K) or not any(len(h) for h in graph.higher):
+        return None
+    if not len(graph.edges):
+        return None
+    merged = {}
+    z = np.zeros((0, 2), np.int64)
+    merged[2] = _merge(np.asarray(graph.edges), np.asarray(graph.pairwise), z, z, K)
+    for h in graph.higher:
+        if len(h):
+            za = np.zeros((0, h.arity), np.int64)
+            merged[h.arity] = _merge(np.asarray(h.scopes), np.asarray(h.tables), za, za, K)
+    _absorb(merged, K)
+    g = FactorGraph()
+    v = g.add_variables(graph.n_variables, K)
+    g.add_unaries(v, graph.unary)
+    g.add_constant(float(graph.constant))
+    for a, m in sorted(merged.items()):
+        if m is None:
+            continue
+        sc, tab, _ = m
+        if a == 2:
+            g.add_pairwise(sc, tab)
+        else:
+            g.add_factors(sc, tab)
+    for sc, asg in graph.forbidden:
+        if len(sc):
+            g.add_forbidden_batch(sc, asg)
+    if len(graph.excl_vars):
+        g.add_exclusions(graph.excl_vars, graph.excl_states)
+    for gi in range(len(graph.amo_ptr) - 1):
+        lo, hi = graph.amo_ptr[gi], graph.amo_ptr[gi + 1]
+        g.add_at_most_one(graph.amo_vars[lo:hi].tolist(), graph.amo_states[lo:hi].tolist())
+    return g

@@ -67,3 +67,14 @@ def test_low_degree_shrinks_a_pedigree():
     g = pedigree(400, 0).compile()
     L = eliminate_low_degree(g, 3)
     assert len(L.kept) < 0.6 * g.n_variables
+
+
+def test_absorb_pairwise_keeps_the_energy():
+    from solvers.families import surface_labelling
+    from solvers.reduce import absorb_pairwise
+
+    g = surface_labelling(40, 2).compile()
+    a = absorb_pairwise(g).compile()
+    assert not len(a.edges) and len(a.higher[0]) == len(g.higher[0])
+    X = np.random.default_rng(0).integers(0, 7, size=(20, g.n_variables))
+    assert np.allclose(a.energy(X), g.energy(X))
