@@ -107,7 +107,9 @@ def test_config_candidate_overrides(tmp_path):
     # applied on top of a given base; untouched fields keep the base's values
     base = CandidateConfig(n_starts=4)
     assert c.candidate_config(base).n_starts == 4 and c.candidate_config(base).max_candidates == 40
-    assert InferenceConfig().candidate_config() == CandidateConfig()
+    # no candidate override: the candidate defaults, except the shipped default's tau_u
+    assert InferenceConfig(tau_u=None).candidate_config() == CandidateConfig()
+    assert InferenceConfig().candidate_config() == CandidateConfig(tau_u=InferenceConfig().tau_u)
     p = tmp_path / "cfg.json"
     c.save(p)
     assert InferenceConfig.load(p).candidate_config() == cc
