@@ -424,11 +424,15 @@ class Hybrid(Solver):
 
         hist: list[float] = []
 
+        rng = np.random.default_rng(self.seed)
+
         def polish(phi):
-            # both decodings, ICM from the better one (by violations, then energy)
-            d = np.stack([decode(dp, phi), decode_sequential(dp, phi)])
-            key = list(zip(graph.violations(d).tolist(), graph.soft_energy(d).tolist(), strict=True))
-            consider(engine.run(d[int(min(range(2), key=key.__getitem__))], 20, inner)[0])
+            # the belief argmin and sequential decodings in the classes' order, reversed and
+            # one seeded random order (they differ a lot after ICM), each polished by ICM
+            nc = len(dp.__dict__["_plan"].classes) if "_plan" in dp.__dict__ else 0
+            consider(engine.run(decode(dp, phi), 20, inner)[0])
+            for order in (None, np.arange(nc)[::-1], rng.permutation(nc)):
+                consider(engine.run(decode_sequential(dp, phi, order=order), 20, inner)[0])
 
         def on_sweep(phi, b, k):
             hist.append(b)

@@ -537,11 +537,12 @@ def run_srmp(
 
 
 def decode_sequential(dp: DualProblem, phi: np.ndarray, plan: _SRMPPlan | None = None,
-                      seed: int = 0) -> np.ndarray:
-    """TRW-S-style decoding: colour class by colour class, each variable takes the state
-    minimising its belief plus, for every factor holding it, the factor remainder's minimum
-    given the states already chosen (hard constraints are ``big`` there, so a compatible state
-    is preferred when there is one)."""
+                      seed: int = 0, order=None) -> np.ndarray:
+    """TRW-S-style decoding: colour class by colour class (in ``order``, a permutation of the
+    classes; default their own order), each variable takes the state minimising its belief
+    plus, for every factor holding it, the factor remainder's minimum given the states already
+    chosen (hard constraints are ``big`` there, so a compatible state is preferred when there
+    is one)."""
     if plan is None:
         plan = dp.__dict__.get("_plan") or _SRMPPlan(dp, seed)
     n, K = dp.n, dp.K
@@ -550,7 +551,9 @@ def decode_sequential(dp: DualProblem, phi: np.ndarray, plan: _SRMPPlan | None =
     psi = [_remainder(g, lam) for g, lam in zip(dp.groups, dp.lam, strict=True)]
     st = np.arange(K)
     valid = _valid(dp)
-    for c, cls in enumerate(plan.classes):
+    seq = range(len(plan.classes)) if order is None else [int(c) for c in order]
+    for c in seq:
+        cls = plan.classes[c]
         cost = phi[cls].copy()
         pos = np.full(n, -1, np.int64)
         pos[cls] = np.arange(len(cls))
