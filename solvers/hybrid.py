@@ -529,19 +529,37 @@ class Hybrid(Solver):
                     b += float(graph.constant)  # graph_tables leaves the constant out
             except TooWide:
                 ab = self._highs_model(sub)
+                r = None
                 if ab is not None:
-                    # multi-label higher-order: the LP is often tight, HiGHS proves it at the
-                    # root where CP-SAT's search stalls; pairwise tables absorbed first
-                    r = get("milp")(time_limit=_left(run)).solve(ab)
-                    meth = "milp"
-                else:
+                    # multi-label higher-order: the LP is often tight (HiGHS's LP with a
+                    # rigorous Lagrangian bound proves it, no branching); else HiGHS's MILP.
+                    # CP-SAT's search stalls on these. Pairwise tables absorbed first.
+                    from .base import optimality_tolerance
+                    from .milp import lp_certificate
+
+                    cert = lp_certificate(ab, time_limit=_left(run))
+                    hint = None if init is None else np.asarray(init)[nodes]
+                    cands = [y for y in (hint, cert.labels) if y is not None]
+                    if cert.bound is not None and cands:
+                        lx = min(cands, key=lambda y: float(ab.energy(y)))
+                        el = float(ab.energy(lx))
+                        if np.isfinite(el) and el - cert.bound <= optimality_tolerance(el):
+                            st, b, meth = Status.OPTIMAL, min(cert.bound, el), "lp"
+                            quant += max(0.0, el - b) / 2.0
+                            stops.append(StopReason.COMPLETED)
+                            r = "lp"
+                    if r is None:
+                        r = get("milp")(time_limit=_left(run)).solve(ab)
+                        meth = "milp"
+                if ab is None:
                     params = {"time_limit": _left(run), "num_workers": 1, "linearization_level": 2,
                               "seed": self.seed, **self._cpsat_params()}
                     r = get("cpsat")(**params).solve(sub, init=None if init is None else np.asarray(init)[nodes])
                     meth = "cpsat"
-                lx, st, b = r.labels, r.status, r.bound
-                stops.append(r.stop_reason)
-                quant += stated_error(r)
+                if r != "lp":
+                    lx, st, b = r.labels, r.status, r.bound
+                    stops.append(r.stop_reason)
+                    quant += stated_error(r)
             x[nodes] = lx
             statuses.append(st)
             methods[meth] = methods.get(meth, 0) + 1

@@ -21,7 +21,7 @@ from factors import CompiledGraph, FactorGraph
 
 from .base import Outcome, Run, Solver, Status, StopReason, register
 
-__all__ = ["LPRelaxation", "LocalPolytope", "MILP", "lp_relaxation"]
+__all__ = ["LPCertificate", "LPRelaxation", "LocalPolytope", "MILP", "lp_certificate", "lp_relaxation"]
 
 
 class LocalPolytope:
@@ -299,6 +299,56 @@ def lp_relaxation(graph: FactorGraph | CompiledGraph, *, time_limit: float | Non
     if res.status == 2:
         return LPRelaxation(np.inf, None, "INFEASIBLE")
     return LPRelaxation(None, None, res.message)
+
+
+@dataclass(frozen=True)
+class LPCertificate:
+    """:func:`lp_certificate`: a rigorous lower bound (None if the LP did not solve), the
+    labeling decoded from the LP solution, HiGHS's message."""
+
+    bound: float | None
+    labels: np.ndarray | None
+    status: str
+
+
+def lp_certificate(graph: FactorGraph | CompiledGraph, *, time_limit: float | None = None) -> LPCertificate:
+    """The local-polytope LP by HiGHS' dual simplex, with a bound that does not trust the LP
+    solver's tolerances: from its row duals ``y`` (``<=`` rows' duals clipped to ``<= 0``), the
+    Lagrangian ``y . b + sum_j min(0, (c - A^T y)_j) + offset`` (columns in ``[0, 1]``), a
+    lower bound on the LP and so on the optimum for *any* ``y``. Where the LP is tight (the
+    surface-labelling family) the decoded labeling meets it: a proof without branching.
+    """
+    import scipy.sparse as sps
+    from scipy.optimize import linprog
+
+    g = graph.compile() if isinstance(graph, FactorGraph) else graph
+    lp = LocalPolytope(g)
+    if lp.m == 0 or not lp.n_rows:
+        return LPCertificate(None, None, "empty")
+    A = sps.csr_matrix(lp.A)
+    lo, hi = np.asarray(lp.lo, float), np.asarray(lp.hi, float)
+    eq = lo == hi
+    up = ~eq & np.isfinite(hi)
+    dn = ~eq & np.isfinite(lo)
+    A_ub = sps.vstack([A[up], -A[dn]]).tocsr() if (up.any() or dn.any()) else None
+    b_ub = np.concatenate([hi[up], -lo[dn]]) if A_ub is not None else None
+    opts = {} if time_limit is None else {"time_limit": max(float(time_limit), 1e-3)}
+    res = linprog(lp.c, A_eq=A[eq] if eq.any() else None, b_eq=lo[eq] if eq.any() else None,
+                  A_ub=A_ub, b_ub=b_ub, bounds=(0.0, 1.0), method="highs-ds", options=opts)
+    if res.status != 0 or res.x is None:
+        return LPCertificate(None, None, str(res.message))
+    red = np.asarray(lp.c, float).copy()
+    bound = float(lp.offset)
+    if eq.any():
+        ye = np.asarray(res.eqlin.marginals, float)
+        bound += float(ye @ lo[eq])
+        red -= A[eq].T @ ye
+    if A_ub is not None:
+        yu = np.minimum(np.asarray(res.ineqlin.marginals, float), 0.0)
+        bound += float(yu @ b_ub)
+        red -= A_ub.T @ yu
+    bound += float(np.minimum(red, 0.0).sum())
+    return LPCertificate(bound, lp.labels(res.x), "OPTIMAL")
 
 
 @register

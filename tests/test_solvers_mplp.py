@@ -55,3 +55,21 @@ def test_surface_bound_below_icm_and_pairwise_absorbed():
     dp2 = mplp.dual_problem(g, absorb=False)
     _, b2, _, _ = mplp.run_mplp(dp2, max_sweeps=100)
     assert b2 <= r.energy + 1e-9
+
+
+def test_lp_certificate_is_a_bound():
+    from solvers.milp import lp_certificate
+
+    for seed in range(30):
+        g = conformance_graph(seed)
+        ref = solvers.solve(g, "bruteforce")
+        c = lp_certificate(g)
+        if c.bound is not None and np.isfinite(ref.energy):
+            assert c.bound <= ref.energy + 1e-7
+
+
+def test_hybrid_proves_surface_by_the_lp():
+    g = families.surface_labelling(80, 0).compile()
+    r = solvers.solve(g, "hybrid", time_limit=60)
+    ref = solvers.solve(g, "milp", time_limit=120)
+    assert r.status == solvers.Status.OPTIMAL and np.isclose(r.energy, ref.energy)
