@@ -14,9 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from seethrough_pgm import images
 from seethrough_pgm.cli import CLIError
-from seethrough_pgm.images import ImageError, image_size
-from seethrough_pgm.images import read_image as _read
 from seethrough_pgm.world.schema import SchemaError, load_camera
 
 __all__ = [
@@ -123,16 +122,16 @@ def camera_file(path: str, flag: str):
 def check_image(path, flag: str = "IMAGE", colour: bool = True) -> tuple[int, int]:
     """``(width, height)`` of an image file from its header, checked against the caps."""
     try:
-        return image_size(path, colour=colour)
-    except ImageError as exc:
+        return images.image_size(path, colour=colour)
+    except images.ImageError as exc:
         raise CLIError(f"{flag}: {exc}") from None
 
 
 def read_image(path, flag: str = "IMAGE", max_side: int | None = None, colour: bool = True):
     """``(rgb uint8 array, original (W, H))`` of an image file; see :func:`seethrough_pgm.images.read_image`."""
     try:
-        return _read(path, max_side=max_side, colour=colour)
-    except ImageError as exc:
+        return images.read_image(path, max_side=max_side, colour=colour)
+    except images.ImageError as exc:
         raise CLIError(f"{flag}: {exc}") from None
 
 
