@@ -105,25 +105,34 @@ def photos_digest(items: Sequence[PhotoItem]) -> str:
     return h.hexdigest()
 
 
+def project_boxes(boxes: np.ndarray, camera) -> tuple[np.ndarray, np.ndarray]:
+    """Image rectangles of ground-aligned 3D boxes [n, 7]: the bounding rectangle of each
+    box's projected corners (corners behind the camera left out), clipped to the image.
+    Returns ``(rects [n, 4], kept [n] bool)``; a box with no area inside the image is not
+    kept (its row is NaN)."""
+    boxes = np.asarray(boxes, float).reshape(-1, 7)
+    rects = np.full((len(boxes), 4), np.nan)
+    if not len(boxes):
+        return rects, np.zeros(0, bool)
+    uv = camera.project(box_corners_3d(boxes))  # [n, 8, 2], NaN behind the camera
+    ok = np.isfinite(uv).all(-1)  # [n, 8]
+    lo = np.where(ok[..., None], uv, np.inf).min(1)
+    hi = np.where(ok[..., None], uv, -np.inf).max(1)
+    size = np.array([camera.width, camera.height], float)
+    lo, hi = np.clip(lo, 0, size), np.clip(hi, 0, size)
+    kept = ok.any(1) & (hi > lo).all(1)
+    rects[kept] = np.concatenate([lo, hi], 1)[kept]
+    return rects, kept
+
+
 def mockup_boxes(mockup, camera, cls: str = "chair") -> np.ndarray:
-    """Image boxes [n, 4] of the mockup's objects of class ``cls``: the bounding rectangle of
-    each projected 3D box (corners behind the camera left out), clipped to the image; boxes
-    with no area inside the image are dropped."""
+    """Image boxes [n, 4] of the mockup's objects of class ``cls`` (:func:`project_boxes`;
+    boxes with no area inside the image are dropped)."""
     objs = mockup.of_class(cls)
     if not objs:
         return np.zeros((0, 4))
-    uv = camera.project(box_corners_3d(np.stack([o.box for o in objs])))  # [n, 8, 2], NaN behind
-    out = []
-    W, H = camera.width, camera.height
-    for pts in uv:
-        pts = pts[np.isfinite(pts).all(1)]
-        if not len(pts):
-            continue
-        x0, y0 = np.clip(pts.min(0), 0, [W, H])
-        x1, y1 = np.clip(pts.max(0), 0, [W, H])
-        if x1 > x0 and y1 > y0:
-            out.append([x0, y0, x1, y1])
-    return np.asarray(out, float).reshape(-1, 4)
+    rects, kept = project_boxes(np.stack([o.box for o in objs]), camera)
+    return rects[kept]
 
 
 def iou2d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
