@@ -44,7 +44,7 @@ def check_build_and_solve(out: str, cwd: Path) -> None:
     assert optimum == pytest.approx(-1.832911, abs=1e-6)
     proven = [n for n, m in rows.items() if m[4] == "OPTIMAL"]
     assert {"bruteforce", "cpsat", "elimination", "hybrid", "milp"} <= set(proven), out
-    for name, m in rows.items():
+    for m in rows.values():
         if m[2] == "-":
             assert m[4] == "unsupported", m[0]
             continue
