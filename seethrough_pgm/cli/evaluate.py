@@ -12,6 +12,11 @@ and the method's configuration) and a rerun resumes where it stopped, retrying f
 ``--report-only`` scores what is cached without running anything. Failed images are reported
 (stderr, ``metrics.json``) and left out of the scores; the exit code is 1 while any remain.
 ``--scheduler ADDRESS`` runs the images on a Dask cluster, with the same cache.
+
+A folder of photo folders (``img.jpg``, ``detections.json`` with 2D boxes, optional
+``cam_K.txt``), such as ``../shared/data/real``, is the real-photo benchmark instead: read in
+place, each photo run as ``seethrough run`` runs it, scored by 2D IoU of chair boxes (see
+:mod:`seethrough_pgm.cli.photos`).
 """
 
 from __future__ import annotations
@@ -32,7 +37,8 @@ HELP = "run methods over a dataset folder (cached, resumable) and write metrics,
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", required=True, metavar="DIR", help="a `seethrough synth` folder")
+    parser.add_argument("--data", required=True, metavar="DIR", help="a `seethrough synth` folder, or a folder of photo folders (img.jpg, "
+                             "detections.json, optional cam_K.txt: the real-photo benchmark)")
     parser.add_argument("--methods", default="seethrough,no-pairwise,single-iteration,detector,exemplar",
                         metavar="A,B", help="comma-separated methods (default: all five)")
     parser.add_argument("--out", required=True, metavar="REPORT_DIR", help="report folder")
@@ -78,6 +84,10 @@ def run(args: argparse.Namespace) -> int:
     _checks.int_in(args.order_seed, "--order-seed", 0, 2**63 - 1)
     if args.minutes is not None:
         _checks.finite(args.minutes, "--minutes", 0, lo_open=True)
+    from seethrough_pgm.cli import photos
+
+    if photos.is_photo_folder(args.data):  # real photos with 2D boxes, read in place
+        return photos.evaluate_photos(args, methods)
     _checks.int_in(args.gallery, "--gallery", 0, MAX_GALLERY)
     _checks.finite(args.tau_j, "--tau-j", 0, 1, hi_open=True)
     _checks.finite(args.tau_theta, "--tau-theta", 0, 180, lo_open=True)
