@@ -3,15 +3,17 @@ measured beside them.
 
     python benchmarks/solver_round3.py --out benchmarks/results/solver_study_round3/targets.json
 
-Every run is its own process (imports, back-ends included, and the instance build timed apart
-from the solve: ``import_s``, ``build_s``), one
+Every run is its own process (imports, back-ends included, and the compile timed apart
+from the solve: ``import_s``, ``build_s``; the instances are built once here by the current
+``solvers.families`` and handed over pickled, so round two's code solves the same graphs), one
 after another, so all share the machine's load of the moment. Rows:
 
 - ``surface`` (``solvers.families.surface_labelling``, 300 superpixels, 7 labels, third-order):
   ``hybrid`` (time to proof, time to a labeling within 1 % of the optimum), HiGHS (``milp``),
-  ``icm`` and the unary argmin (its energy over the optimum);
+  round two's ``hybrid`` (10 s limit), ``icm`` and the unary argmin (energy over the optimum);
 - ``pedigree`` (``solvers.families.pedigree``, 1000 individuals, 3 states, zeros): ``hybrid``,
-  round two's route (``hybrid dual=False``) and ``cpsat``;
+  ``hybrid:dual=false`` (no SRMP phase; low-degree elimination kept), round two's ``hybrid``
+  and ``cpsat``;
 - ``chairs`` N=1000 and 3000 (``solvers.families.chairs``): ``hybrid`` now and round two's
   ``hybrid`` (the solvers of commit 8587431, unpacked by ``git archive`` into a temporary
   directory), 3 repeats each (median).
@@ -37,25 +39,28 @@ import numpy as np
 spec = json.loads(sys.argv[1])
 t0 = time.perf_counter()
 import solvers
-from solvers import families
 import ortools.sat.python.cp_model, scipy.optimize  # back-ends imported outside the solve
 t1 = time.perf_counter()
-g = families.make(spec["family"], spec["size"], spec["seed"]).compile()
+import pickle
+with open(spec["pickle"], "rb") as fh:  # built by the current families (round two lacks them)
+    g = pickle.load(fh).compile()
 t2 = time.perf_counter()
 if spec["solver"] == "unary":
     x = g.unary_argmin(); print(json.dumps({"energy": float(g.energy(x)), "wall": 0.0, "status": "FEASIBLE", "bound": None, "trace": []})); sys.exit()
 r = solvers.solve(g, spec["solver"], **spec["params"])
 tr = [[p.time, p.energy, p.bound] for p in r.trace]
 print(json.dumps({"energy": r.energy, "bound": r.bound, "status": r.status.value, "wall": r.wall_time,
-                  "import_s": t1 - t0, "build_s": t2 - t1,
+                  "import_s": t1 - t0, "build_s": t2 - t1, "solvers_from": solvers.__file__,
                   "trace": tr, "info": {k: v for k, v in r.info.items() if isinstance(v, (int, float, str))}}))
 """
 
 
 def run(spec: dict, pythonpath: str) -> dict:
+    # the child starts in the code's own folder: ``python -c`` puts the working directory
+    # first on sys.path, so running from the checkout would import the checkout's solvers
     env = dict(os.environ, PYTHONPATH=pythonpath)
     p = subprocess.run([sys.executable, "-c", CHILD, json.dumps(spec)], capture_output=True,
-                       text=True, env=env, timeout=600)
+                       text=True, env=env, timeout=600, cwd=pythonpath)
     if p.returncode:
         return {**spec, "error": p.stderr[-500:]}
     return {**spec, **json.loads(p.stdout.strip().splitlines()[-1])}
@@ -81,22 +86,38 @@ def main(argv=None) -> int:
     S, P, C = (60, 200, (300, 1000)) if a.quick else (300, 1000, (1000, 3000))
     recs = []
 
+    import pickle
+
+    sys.path.insert(0, here)
+    from solvers import families
+
+    built: dict = {}
+
     def go(spec, path=here):
+        key = (spec["family"], spec["size"], spec["seed"])
+        if key not in built:
+            f = os.path.join(tmp, "inst_%s_%d_%d.pkl" % key)
+            with open(f, "wb") as fh:
+                pickle.dump(families.make(*key), fh)
+            built[key] = f
+        spec = {**spec, "pickle": built[key]}
         r = run(spec, path)
         recs.append(r)
-        print(json.dumps({k: v for k, v in r.items() if k != "trace"})[:300], flush=True)
+        print(json.dumps({k: v for k, v in r.items() if k not in ("trace", "pickle")})[:300], flush=True)
         return r
 
     for seed in a.seeds:
         base = {"family": "surface", "size": S, "seed": seed}
         go({**base, "solver": "hybrid", "params": {"time_limit": 30}, "variant": "hybrid"})
         go({**base, "solver": "milp", "params": {"time_limit": 60}, "variant": "milp"})
+        go({**base, "solver": "hybrid", "params": {"time_limit": 10}, "variant": f"hybrid@{ROUND_TWO}"}, tmp)
         go({**base, "solver": "icm", "params": {}, "variant": "icm"})
         go({**base, "solver": "unary", "params": {}, "variant": "unary argmin"})
         base = {"family": "pedigree", "size": P, "seed": seed}
         go({**base, "solver": "hybrid", "params": {"time_limit": 30}, "variant": "hybrid"})
         go({**base, "solver": "hybrid", "params": {"time_limit": 30, "dual": False},
-            "variant": "hybrid dual=False"})
+            "variant": "hybrid:dual=false"})
+        go({**base, "solver": "hybrid", "params": {"time_limit": 30}, "variant": f"hybrid@{ROUND_TWO}"}, tmp)
         go({**base, "solver": "cpsat", "params": {"time_limit": 30}, "variant": "cpsat"})
     for n in C:
         for rep in range(3):
@@ -120,7 +141,8 @@ def main(argv=None) -> int:
         for v, rr in by.items():
             wall = statistics.median(r.get("wall", float("nan")) for r in rr)
             r0 = rr[0]
-            t1 = time_to(r0, opt * 1.01 if opt > 0 else opt + 0.01 * abs(opt))
+            ts = [time_to(r, opt * 1.01 if opt > 0 else opt + 0.01 * abs(opt)) for r in rr]
+            t1 = statistics.median(ts) if all(t is not None for t in ts) else None
             ratio = ""
             if ref is not None and v != "hybrid" and r0.get("wall"):
                 rw = statistics.median(r["wall"] for r in by["hybrid"])

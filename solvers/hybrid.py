@@ -423,6 +423,7 @@ class Hybrid(Solver):
             return 1e-9 * (1.0 + abs(e))
 
         hist: list[float] = []
+        pruned: list[float] = []
 
         rng = np.random.default_rng(self.seed)
 
@@ -444,8 +445,14 @@ class Hybrid(Solver):
             e = best["e"]
             if not np.isfinite(e):
                 return False
-            # stop when proven, or when the last 20 sweeps closed less than 2% of the gap
+            # stop when proven, when the last 20 sweeps closed less than 2% of the gap, or when
+            # the states the bound prunes grew by less than 2 points over the last 20 sweeps
+            # (the exact route then does the work: more sweeps would only delay it)
             stalled = k > 20 and hist[-1] - hist[-21] < 0.02 * (e - hist[-1])
+            if k % 20 == 0 and k >= 40 and not stalled:
+                alive = (label_bounds(dp, phi, b) <= e + tol(e)) & graph.state_mask
+                pruned.append(1.0 - alive.sum() / max(int(graph.state_mask.sum()), 1))
+                stalled = len(pruned) >= 2 and pruned[-1] - pruned[-2] < 0.02
             return b >= e - tol(e) or stalled
 
         phi, b, sweeps, _ = run_srmp(dp, run, max_sweeps=self.dual_sweeps, on_sweep=on_sweep,
