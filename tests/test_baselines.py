@@ -7,6 +7,8 @@ here and check the chair is found at the right place and azimuth (LocAng).
 from __future__ import annotations
 
 import math
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -78,6 +80,27 @@ def test_fit_box_above_horizon_not_ok(chair_model):
     cam = Camera.look(height_m=1.8, pitch_deg=-10.0, fov_deg=60.0, width=320, height=240)
     f = fit_box(cam, chair_model.vertices, 0.0, [100, 5, 120, 30])
     assert not f.ok
+
+
+def test_lift_drops_fits_that_run_off_towards_the_horizon(camera, chair_model):
+    from seethrough_pgm.baselines.lift import MAX_LIFT_DISTANCE_M, lift_detections
+    from seethrough_pgm.objects import ObjectClass
+
+    hull = hull_points(chair_model.vertices)
+    f = camera.R[2] * np.array([1.0, 0.0, 1.0])
+    f /= np.linalg.norm(f)
+    c = np.asarray(camera.center, float)
+    chair = ObjectClass.load("chair")
+    for dist, kept in ((4.0, 1), (1.5 * MAX_LIFT_DISTANCE_M, 0)):
+        p = c + dist * f
+        box = projected_box(camera, hull, p[0], p[2], 0.3, 1.0)
+        m = lift_detections([(box, 0.9, 0.3, chair_model, hull)], camera, chair, method="t",
+                            fit_scale=False)
+        assert len(m.objects) == kept and m.inference["dropped"] == 1 - kept, dist
+        far = lift_detections([(box, 0.9, 0.3, chair_model, hull)], camera, chair, method="t",
+                              fit_scale=False, max_distance_m=1e4)
+        assert len(far.objects) == 1  # the fit itself is fine; the cap drops it
+        m.save(Path(tempfile.mkdtemp()) / "mockup.json")  # what is kept reads back
 
 
 def test_nms_and_iou():

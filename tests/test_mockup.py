@@ -37,6 +37,14 @@ def test_round_trip_file(tmp_path):
     assert m.summary() == "1 chair (1 in round 1); 1 table (1 in round 2)"
 
 
+def test_save_refuses_what_load_would(tmp_path):
+    far = MockupObject("chair", Pose(2.0e6, 3.0, 0.0), (0.5, 0.9, 0.5), "m", 0.4)
+    p = tmp_path / "mockup.json"
+    with pytest.raises(SchemaError, match=r"objects\[0\]\.pose\.x"):
+        SceneMockup((far,)).save(p)
+    assert not p.exists()
+
+
 def test_loads_as_plain_schema_mockup(tmp_path):
     p = tmp_path / "mockup.json"
     _mockup().save(p)

@@ -26,6 +26,7 @@ from seethrough_pgm.world.schema import Pose
 
 __all__ = [
     "BoxFit",
+    "MAX_LIFT_DISTANCE_M",
     "ray_azimuth",
     "observation_angle",
     "world_azimuth",
@@ -36,6 +37,11 @@ __all__ = [
     "box_iou2d",
     "nms",
 ]
+
+
+#: Farthest floor distance (m) of a lifted detection: indoor objects farther than this are
+#: fits that ran off along a ray close to the horizon.
+MAX_LIFT_DISTANCE_M = 100.0
 
 
 def ray_azimuth(camera, uv: np.ndarray) -> np.ndarray:
@@ -189,19 +195,21 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou: float = 0.4, max_out: int | 
 
 def lift_detections(dets, camera, object_class, *, method: str, fit_scale: bool,
                     scale_sigma: float = 0.1, timings: dict | None = None, info: dict | None = None,
-                    max_rms_frac: float = 0.5):
+                    max_rms_frac: float = 0.5, max_distance_m: float = MAX_LIFT_DISTANCE_M):
     """Detections ``(box, score, theta, ObjectModel, hull points)`` -> ``SceneMockup``.
 
-    A detection whose fit fails (box above the horizon, object behind the camera) or leaves
-    a residual above ``max_rms_frac`` of its box height is dropped (counted in
-    ``inference["dropped"]``).
+    A detection whose fit fails (box above the horizon, object behind the camera), leaves a
+    residual above ``max_rms_frac`` of its box height, or lands farther than
+    ``max_distance_m`` from the camera on the floor (a box whose bottom edge is close under
+    the horizon) is dropped (counted in ``inference["dropped"]``).
     """
     t = time.perf_counter()
     objs, dropped = [], 0
     names = object_class.keypoint_names
     for box, score, theta, m, hull in dets:
         f = fit_box(camera, hull, theta, box, fit_scale=fit_scale, scale_sigma=scale_sigma)
-        if not f.ok or f.rms_px > max_rms_frac * max(1.0, box[3] - box[1]):
+        far = np.hypot(f.x - camera.center[0], f.z - camera.center[2]) > max_distance_m
+        if not f.ok or f.rms_px > max_rms_frac * max(1.0, box[3] - box[1]) or far:
             dropped += 1
             continue
         w, h, d = m.dims

@@ -162,7 +162,11 @@ def evaluate_photos(args: argparse.Namespace, methods: list[str]) -> int:
                 if args.report_only:
                     errors[it.stem] = "not cached"
                 continue
-            mk = SceneMockup.load(final / "mockup.json")
+            try:
+                mk = SceneMockup.load(final / "mockup.json")
+            except ValueError as exc:  # SchemaError: a folder damaged since it was written
+                errors[it.stem] = f"{final / 'mockup.json'}: {exc}"
+                continue
             pred = mockup_boxes(mk, mk.camera)
             rows[it.stem] = photo_scores(pred, truth[it.stem])
             cells.setdefault(m, {})[it.stem] = _draw(

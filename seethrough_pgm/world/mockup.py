@@ -268,8 +268,12 @@ class SceneMockup:
         )
 
     def save(self, path: str | Path) -> None:
-        """Write JSON (NaN-free, stable key order), atomically."""
-        write_text(path, json.dumps(self.to_dict(), indent=1, sort_keys=True, allow_nan=False) + "\n")
+        """Write JSON (NaN-free, stable key order), atomically. What :meth:`load` would refuse
+        (an object beyond the schema's limits, say) is a ``SchemaError`` here, naming the
+        field, and nothing is written."""
+        d = self.to_dict()
+        type(self).from_dict(d)  # the file must read back
+        write_text(path, json.dumps(d, indent=1, sort_keys=True, allow_nan=False) + "\n")
 
     @classmethod
     def load(cls, path: str | Path) -> SceneMockup:
