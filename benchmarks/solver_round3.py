@@ -96,7 +96,7 @@ def main(argv=None) -> int:
     def go(spec, path=here):
         key = (spec["family"], spec["size"], spec["seed"])
         if key not in built:
-            f = os.path.join(tmp, "inst_%s_%d_%d.pkl" % key)
+            f = os.path.join(tmp, "inst_{}_{}_{}.pkl".format(*key))
             with open(f, "wb") as fh:
                 pickle.dump(families.make(*key), fh)
             built[key] = f
