@@ -27,6 +27,7 @@ with ICM; :func:`dual_problem`, :func:`run_mplp` and :func:`reduced_costs` are u
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -265,6 +266,24 @@ def _sweep(dp: DualProblem, phi: np.ndarray, reverse: bool) -> None:
             lam[cls] = new
 
 
+def _stop_sweeps(hist, phi, k, upper, tol, on_sweep, t0, time_budget, run) -> tuple[bool, bool]:
+    """(stop, converged) after sweep ``k`` with best bounds ``hist``: the callback asks to stop,
+    the bound meets ``upper``, it gained under ``tol`` (relative) over 5 sweeps, or the time
+    budget is spent (``run.check_time`` raises at the run's own limit)."""
+    best = hist[-1]
+    if on_sweep is not None and on_sweep(phi, best, k):
+        return True, False
+    if upper is not None and best >= upper - 1e-9 * (1.0 + abs(upper)):
+        return True, True
+    if len(hist) > 5 and hist[-1] - hist[-6] <= tol * (1.0 + abs(hist[-1])):
+        return True, True
+    if time_budget is not None and time.perf_counter() - t0 >= time_budget:
+        return True, False
+    if run is not None:
+        run.check_time()
+    return False, False
+
+
 def run_mplp(
     dp: DualProblem,
     run: Run | None = None,
@@ -281,8 +300,6 @@ def run_mplp(
 
     ``on_sweep(phi, bound, sweep)`` is called after every sweep (may return True to stop).
     """
-    import time
-
     t0 = time.perf_counter()
     phi = _beliefs(dp)
     best = dual_bound(dp, phi)
@@ -294,18 +311,9 @@ def run_mplp(
         b = dual_bound(dp, phi)
         best = max(best, b)
         hist.append(best)
-        if on_sweep is not None and on_sweep(phi, best, k):
+        stop, converged = _stop_sweeps(hist, phi, k, upper, tol, on_sweep, t0, time_budget, run)
+        if stop:
             break
-        if upper is not None and best >= upper - 1e-9 * (1.0 + abs(upper)):
-            converged = True
-            break
-        if len(hist) > 5 and hist[-1] - hist[-6] <= tol * (1.0 + abs(hist[-1])):
-            converged = True
-            break
-        if time_budget is not None and time.perf_counter() - t0 >= time_budget:
-            break
-        if run is not None:
-            run.check_time()
     return phi, best, k, converged
 
 
@@ -476,8 +484,6 @@ def run_srmp(
     it their whole min-marginal, then a share ``1 / max(#earlier, #later)`` of its belief goes
     back to each factor holding a later variable.
     """
-    import time
-
     t0 = time.perf_counter()
     plan = dp.__dict__.get("_plan")
     if plan is None:
@@ -521,18 +527,9 @@ def run_srmp(
         psi = [_remainder(g, lam) for g, lam in zip(dp.groups, dp.lam, strict=True)]
         best = max(best, b)
         hist.append(best)
-        if on_sweep is not None and on_sweep(phi, best, k):
+        stop, converged = _stop_sweeps(hist, phi, k, upper, tol, on_sweep, t0, time_budget, run)
+        if stop:
             break
-        if upper is not None and best >= upper - 1e-9 * (1.0 + abs(upper)):
-            converged = True
-            break
-        if len(hist) > 5 and hist[-1] - hist[-6] <= tol * (1.0 + abs(hist[-1])):
-            converged = True
-            break
-        if time_budget is not None and time.perf_counter() - t0 >= time_budget:
-            break
-        if run is not None:
-            run.check_time()
     return phi, best, k, converged
 
 
