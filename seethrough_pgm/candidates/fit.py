@@ -98,11 +98,14 @@ class _Model:
         del J_
         return uv, depth, duv_dXw @ dX, Xw
 
-    def reg(self, params, alpha1: float, alpha2: float):
-        """Regulariser residuals ``[B, 1 + k]`` and their Jacobian ``[B, 1 + k, P]``."""
+    def reg(self, params, alpha1: float, alpha2: float, jac: bool = True):
+        """Regulariser residuals ``[B, 1 + k]`` and their Jacobian ``[B, 1 + k, P]`` (``None``
+        without ``jac``)."""
         torch = self.torch
         B = params.shape[0]
         r = torch.cat([math.sqrt(alpha1) * (params[:, 3:4] - 1.0), math.sqrt(alpha2) * params[:, 4:]], 1)
+        if not jac:
+            return r, None
         J = torch.zeros(B, 1 + self.k, self.P, dtype=self.dtype)
         J[:, 0, 3] = math.sqrt(alpha1)
         if self.k:
@@ -128,24 +131,29 @@ class _threads:
 
 
 def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None):
-    """Batched Levenberg-Marquardt: ``fun(params) -> (r [B,R], J [B,R,P], valid [B])``.
+    """Batched Levenberg-Marquardt: ``fun(params, jac=True) -> (r [B,R], J [B,R,P], valid [B])``.
 
     Marquardt damping ``J^T J + lam diag(J^T J)`` per problem; a step is taken only where the
     cost decreases, otherwise ``lam`` grows. ``max_step [P]`` (optional) bounds each
     parameter's step (the whole step is scaled down): on nearly flat maps a Gauss-Newton step
     is huge and can jump to another object's keypoints. ``bounds = (lo [B,P], hi [B,P])``
     (optional) keeps every iterate inside a box (projected steps). Returns
-    ``(params, cost, valid)``.
+    ``(params, cost, valid)``. ``fun`` is asked for no Jacobian (``jac=False``, ``J`` may be
+    ``None``) where none is needed: the last iterate's.
     """
     r, J, valid = fun(params)
     cost = torch.where(valid, (r * r).sum(-1), torch.full_like(r[:, 0], math.inf))
     lam = torch.full_like(cost, lam0)
     P = params.shape[1]
-    eye = torch.eye(P, dtype=params.dtype)
-    for _ in range(iters):
-        JtJ = J.transpose(1, 2) @ J
-        g = (J.transpose(1, 2) @ r[..., None])[..., 0]
-        A = JtJ + lam[:, None, None] * (torch.diag_embed(torch.diagonal(JtJ, dim1=1, dim2=2)) + 1e-6 * eye)
+    eps = torch.full((P,), 1e-6, dtype=params.dtype)
+    for it in range(iters):
+        Jt = J.transpose(1, 2)
+        JtJ = Jt @ J
+        g = (Jt @ r[..., None])[..., 0]
+        # J^T J + lam (diag(J^T J) + 1e-6 I), the damping added on the diagonal only
+        A = JtJ.clone()
+        d = torch.diagonal(A, dim1=1, dim2=2)
+        d.copy_(d + lam[:, None] * (d + eps))
         step, info = torch.linalg.solve_ex(A, -g)
         ok = (info == 0) & torch.isfinite(step).all(-1)
         if max_step is not None:
@@ -154,23 +162,26 @@ def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None)
         newp = params + torch.where(ok[:, None], step, torch.zeros_like(step))
         if bounds is not None:
             newp = torch.minimum(torch.maximum(newp, bounds[0]), bounds[1])
-        r2, J2, v2 = fun(newp)
+        last = it == iters - 1
+        r2, J2, v2 = fun(newp, jac=not last)
         c2 = torch.where(v2, (r2 * r2).sum(-1), torch.full_like(cost, math.inf))
         better = ok & (c2 < cost)
         params = torch.where(better[:, None], newp, params)
-        r = torch.where(better[:, None], r2, r)
-        J = torch.where(better[:, None, None], J2, J)
         valid = torch.where(better, v2, valid)
         cost = torch.where(better, c2, cost)
+        if last:
+            break
+        r = torch.where(better[:, None], r2, r)
+        J = torch.where(better[:, None, None], J2, J)
         lam = torch.where(better, lam * 0.3, lam * 4.0).clamp(1e-7, 1e7)
     return params, cost, valid
 
 
-def _bilinear(maps, scale, offset, uv, ch):
+def _bilinear(maps, scale, offset, uv, ch, grad: bool = True):
     """Sample ``maps [C,h,w]`` at image points ``uv [B,J,2]`` of channels ``ch [J]``.
 
-    Returns values ``[B,J]`` and gradients with respect to image ``(u, v)``, ``[B,J,2]``; zero
-    outside the map.
+    Returns values ``[B,J]`` and gradients with respect to image ``(u, v)``, ``[B,J,2]`` (``None``
+    without ``grad``); zero outside the map.
     """
     C, h, w = maps.shape
     mx = uv[..., 0] * scale[0] + offset[0]
@@ -193,9 +204,11 @@ def _bilinear(maps, scale, offset, uv, ch):
     top = v00 * (1 - fx) + v01 * fx
     bot = v10 * (1 - fx) + v11 * fx
     val = top * (1 - fy) + bot * fy
+    zero = torch.zeros((), dtype=maps.dtype)
+    if not grad:
+        return torch.where(fin, val, zero), None
     gx = ((v01 - v00) * (1 - fy) + (v11 - v10) * fy) * scale[0]
     gy = (bot - top) * scale[1]
-    zero = torch.zeros((), dtype=maps.dtype)
     return torch.where(fin, val, zero), torch.stack([torch.where(fin, gx, zero), torch.where(fin, gy, zero)], -1)
 
 
@@ -253,21 +266,26 @@ def solve_pairs(
     q_t = torch.as_tensor(np.asarray(q, dtype=np.float64))
     idx_t = torch.as_tensor(np.asarray(kp, dtype=np.int64))
     p0 = torch.as_tensor(np.asarray(starts, dtype=np.float64))
-    free_t = _free_mask(len(p0), model.P, lock)
+    free_t = _free_mask(len(p0), model.P, lock) if lock is not None else None
     W = model.W
     a1, a2 = config.alpha1, config.alpha2
     out_p, out_c = [], []
     for lo in range(0, len(p0), config.chunk):
         sl = slice(lo, lo + config.chunk)
-        qq, ii, fr = q_t[sl], idx_t[sl], free_t[sl]
+        qq, ii = q_t[sl], idx_t[sl]
+        fr = free_t[sl] if free_t is not None else None
 
-        def fun(params, qq=qq, ii=ii, fr=fr):
-            uv, depth, J, _ = model.project(params, ii)
+        def fun(params, jac=True, qq=qq, ii=ii, fr=fr):
+            uv, depth, J, _ = model.project(params, ii, jac=jac)
             r = ((uv - qq) / W).reshape(len(params), 4)
-            Jr = (J / W).reshape(len(params), 4, model.P)
-            rr, Jg = model.reg(params, a1, a2)
+            rr, Jg = model.reg(params, a1, a2, jac=jac)
             valid = (depth > 1e-3).all(-1)
-            return torch.cat([r, rr], 1), torch.cat([Jr, Jg], 1) * fr[:, None, :], valid
+            if not jac:
+                return torch.cat([r, rr], 1), None, valid
+            Jr = (J / W).reshape(len(params), 4, model.P)
+            Jall = torch.cat([Jr, Jg], 1)
+            # a free parameter's multiplier is 1 (exact): only locked problems need it
+            return torch.cat([r, rr], 1), (Jall * fr[:, None, :] if fr is not None else Jall), valid
 
         with _threads(config.threads):
             p_opt, cost, valid = _lm(fun, p0[sl], config.init_iters)

@@ -178,21 +178,25 @@ def refine_candidates(
     free_all = _free_mask(n, model.P, lk)
 
     def make_fun(maps, fr=None):
-        def fun(params):
-            uv, depth, J, _ = model.project(params, None)
-            val, g = _bilinear(maps, sc, of, uv, ch)
+        def fun(params, jac=True):
+            uv, depth, J, _ = model.project(params, None, jac=jac)
+            val, g = _bilinear(maps, sc, of, uv, ch, grad=jac)
             front = depth > 1e-6
             val = torch.where(front, val, torch.zeros_like(val))
-            g = torch.where(front[..., None], g, torch.zeros_like(g))
             r = 1.0 - val
-            Jm = -(g[..., None, :] @ J)[..., 0, :]  # [B,K,P]
-            rr, Jg = model.reg(params, a1, a2)
-            parts_r, parts_J = [r, rr], [Jm, Jg]
+            rr, Jg = model.reg(params, a1, a2, jac=jac)
+            parts_r, parts_J = [r, rr], []
+            if jac:
+                g = torch.where(front[..., None], g, torch.zeros_like(g))
+                Jm = -(g[..., None, :] @ J)[..., 0, :]  # [B,K,P]
+                parts_J = [Jm, Jg]
             if pr is not None:
                 r3, J3 = prior_terms(params)
                 parts_r.append(r3)
                 parts_J.append(J3)
             valid = torch.isfinite(params).all(-1) & (params[:, 3] > 0)
+            if not jac:
+                return torch.cat(parts_r, 1), None, valid
             Jall = torch.cat(parts_J, 1)
             if fr is not None:
                 Jall = Jall * fr[:, None, :]
@@ -219,18 +223,20 @@ def refine_candidates(
             bounds = (p - w, p + w)
         with _threads(config.threads):
             fr = free_all[lo : lo + config.chunk]
+            if not lk[lo : lo + config.chunk].any():
+                fr = None  # every multiplier is 1 (exact)
             for m in levels:
                 p, _, _ = _lm(make_fun(m, fr), p, config.refine_iters, max_step=max_step, bounds=bounds)
         outs.append(p)
     p = torch.cat(outs)
-    r, _, valid = make_fun(maps0)(p)
+    r, _, valid = make_fun(maps0)(p, jac=False)
     L = torch.where(valid, (r * r).sum(-1), torch.full_like(r[:, 0], math.inf)).numpy()
     P_ = p.numpy()
     L_init, source = candidates.L_init, candidates.source
     if filter and config.keep_unrefined:
         # the unrefined pair fits compete too: in crowded images the refinement of a chair seen
         # by few keypoints can walk onto a neighbour's peaks, losing its only good hypothesis
-        r0, _, v0 = make_fun(maps0)(p_all)
+        r0, _, v0 = make_fun(maps0)(p_all, jac=False)
         L0 = torch.where(v0, (r0 * r0).sum(-1), torch.full_like(r0[:, 0], math.inf)).numpy()
         P_ = np.concatenate([P_, params])
         L = np.concatenate([L, L0])
