@@ -26,6 +26,15 @@ from .factor import (
 )
 from .graph import CompiledGraph, FactorGraph, TableGroup
 from .interop import from_pgmpy, labels_from_pgmpy, labels_to_pgmpy, to_networkx, to_pgmpy
+from .tables import (
+    DistanceTables,
+    Potts,
+    SparsePairwise,
+    SparseTables,
+    TruncatedLinear,
+    TruncatedQuadratic,
+    distance_messages,
+)
 from .uai import bayes_tables, potential_tables, read_uai, write_uai
 
 __all__ = [
@@ -34,6 +43,13 @@ __all__ = [
     "AtMostOne",
     "CompiledGraph",
     "DensityEnergies",
+    "DistanceTables",
+    "Potts",
+    "SparsePairwise",
+    "SparseTables",
+    "TruncatedLinear",
+    "TruncatedQuadratic",
+    "distance_messages",
     "Factor",
     "FactorError",
     "FactorGraph",

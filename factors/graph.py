@@ -38,6 +38,16 @@ from .factor import (
     MutualExclusion,
     TableFactor,
 )
+from .tables import (
+    DISTANCE_KINDS,
+    DistanceTables,
+    Potts,
+    SparsePairwise,
+    SparseTables,
+    TruncatedLinear,
+    TruncatedQuadratic,
+    check_distance_params,
+)
 
 __all__ = ["CompiledGraph", "FactorGraph", "TableGroup"]
 
@@ -107,7 +117,15 @@ class CompiledGraph:
         Pairwise scopes with ``edges[:, 0] < edges[:, 1]``; duplicates are kept as added
         (see :attr:`merged_pairwise`).
     pairwise : float64 [E, K, K]
-        ``pairwise[e, s_i, s_j]``, padded with 0.
+        ``pairwise[e, s_i, s_j]``, padded with 0: a dense view of every pairwise factor,
+        compact ones included, materialised (and cached) on first access. Solvers that can
+        read :attr:`compact` directly should, to keep memory at O(E).
+    dense_index : int64 [Ed]
+        Rows of ``edges`` that carry dense tables, ``dense_tables [Ed, K, K]`` (padded with 0).
+    compact : tuple of DistanceTables / SparseTables
+        Compact pairwise factors (Potts, truncated linear / quadratic, sparse), one group per
+        kind; each ``index`` names its rows of ``edges``. Every row of ``edges`` is in exactly
+        one of ``dense_index`` and the groups' ``index``.
     higher : tuple of TableGroup
         Higher-order tables grouped by arity.
     forbidden : tuple of TableGroup-like pairs
@@ -125,7 +143,9 @@ class CompiledGraph:
     n_states: np.ndarray
     unary: np.ndarray
     edges: np.ndarray
-    pairwise: np.ndarray
+    dense_index: np.ndarray
+    dense_tables: np.ndarray
+    compact: tuple
     higher: tuple
     forbidden: tuple
     amo_ptr: np.ndarray
@@ -135,6 +155,85 @@ class CompiledGraph:
     excl_states: np.ndarray
     constant: float
     names: tuple
+
+    # ---- pairwise views ------------------------------------------------------------------
+    @cached_property
+    def pairwise(self) -> np.ndarray:
+        """float64 ``[E, K, K]``: every pairwise factor as a dense table (padded with 0),
+        built on first access from ``dense_tables`` and ``compact``."""
+        E, K = len(self.edges), self.max_states
+        if not self.compact and len(self.dense_index) == E:
+            if np.array_equal(self.dense_index, np.arange(E)):
+                return self.dense_tables
+        out = np.zeros((E, K, K))
+        out[self.dense_index] = self.dense_tables
+        for grp in self.compact:
+            out[grp.index] = grp.dense(K) * self._pair_mask(grp.index)
+        return _ro(out)
+
+    def _pair_mask(self, rows: np.ndarray) -> np.ndarray:
+        """``[F, K, K]`` 1.0 on real joint states of the edges ``rows``, 0 on padding."""
+        sm = self.state_mask.astype(np.float64)
+        e = self.edges[rows]
+        return sm[e[:, 0], :, None] * sm[e[:, 1], None, :]
+
+    @property
+    def has_compact(self) -> bool:
+        """Some pairwise factors are compact (Potts, truncated, sparse)."""
+        return any(len(grp) for grp in self.compact)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the compiled arrays (cached views such as :attr:`pairwise` not
+        counted unless they are the stored dense tables themselves)."""
+        arrs = [self.n_states, self.unary, self.edges, self.dense_index, self.dense_tables,
+                self.amo_ptr, self.amo_vars, self.amo_states, self.excl_vars, self.excl_states]
+        arrs += [g.scopes for g in self.higher] + [g.tables for g in self.higher]
+        arrs += [a for pair in self.forbidden for a in pair]
+        return int(sum(a.nbytes for a in arrs) + sum(g.nbytes for g in self.compact))
+
+    def pair_rows(self, var_rows: np.ndarray, edge_rows: np.ndarray, other_states: np.ndarray,
+                  side: int) -> np.ndarray:
+        """Local energies of pairwise factors as functions of one end's state.
+
+        For each ``k``, ``out[k, s]`` is factor ``edge_rows[k]``'s energy with the variable at
+        ``side`` (0: ``edges[., 0]``, 1: ``edges[., 1]``) in state ``s`` and the other end in
+        ``other_states[k]``; O(K) per factor for compact kinds (O(K + entries) for sparse),
+        padded states included. ``var_rows`` is unused and kept for symmetry with callers.
+        """
+        del var_rows
+        K = self.max_states
+        rows = np.asarray(edge_rows, dtype=np.int64)
+        out = np.empty((len(rows), K))
+        kind, pos = self._row_kind
+        k_of, p_of = kind[rows], pos[rows]
+        dm = k_of < 0
+        if dm.any():
+            t = self.dense_tables[p_of[dm]]
+            o = np.asarray(other_states)[dm]
+            out[dm] = t[np.arange(len(o)), :, o] if side == 0 else t[np.arange(len(o)), o, :]
+        for gi, grp in enumerate(self.compact):
+            sel = k_of == gi
+            if not sel.any():
+                continue
+            if isinstance(grp, SparseTables):
+                out[sel] = grp.rows(K, p_of[sel], np.asarray(other_states)[sel], side)
+            else:
+                out[sel] = grp.rows(K, p_of[sel], np.asarray(other_states)[sel])
+        return out
+
+    @cached_property
+    def _row_kind(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per row of ``edges``: its group (-1 dense, else index into ``compact``) and its
+        position in that group."""
+        E = len(self.edges)
+        kind = np.full(E, -1, np.int64)
+        pos = np.zeros(E, np.int64)
+        pos[self.dense_index] = np.arange(len(self.dense_index))
+        for gi, grp in enumerate(self.compact):
+            kind[grp.index] = gi
+            pos[grp.index] = np.arange(len(grp))
+        return _ro(kind), _ro(pos)
 
     # ---- summaries -----------------------------------------------------------------------
     @property
@@ -233,9 +332,14 @@ class CompiledGraph:
         e = np.full(B, float(self.constant))
         if self.n_variables:
             e += self.unary[np.arange(self.n_variables)[None, :], L].sum(axis=1)
-        if len(self.edges):
-            ar = np.arange(len(self.edges))[None, :]
-            e += self.pairwise[ar, L[:, self.edges[:, 0]], L[:, self.edges[:, 1]]].sum(axis=1)
+        if len(self.dense_index):
+            ed = self.edges[self.dense_index]
+            ar = np.arange(len(ed))[None, :]
+            e += self.dense_tables[ar, L[:, ed[:, 0]], L[:, ed[:, 1]]].sum(axis=1)
+        for grp in self.compact:
+            if len(grp):
+                ed = self.edges[grp.index]
+                e += grp.energies(L[:, ed[:, 0]], L[:, ed[:, 1]]).sum(axis=1)
         for g in self.higher:
             if len(g):
                 idx = (np.arange(len(g))[None, :],) + tuple(
@@ -524,6 +628,138 @@ class FactorGraph:
             self._pair.append((e[swap][:, ::-1].copy(), np.swapaxes(t[swap], 1, 2).copy()))
         self._dirty()
 
+    # ---- compact pairwise tables ---------------------------------------------------------
+    def _pair_edges(self, edges, what: str) -> np.ndarray:
+        e = (
+            _int_array(edges, "edges").reshape(-1, 2)
+            if np.size(edges)
+            else np.zeros((0, 2), np.int64)
+        )
+        self._check_vars(e, what)
+        same = e[:, 0] == e[:, 1]
+        if same.any():
+            k = int(np.argmax(same))
+            raise FactorError(f"{what}: factor {k} joins variable {int(e[k, 0])} to itself")
+        return e
+
+    def _add_distance(self, kind: str, edges, weight, truncation, what: str) -> None:
+        e = self._pair_edges(edges, what)
+        w, t = check_distance_params(kind, weight, truncation, len(e), what)
+        if not len(e):
+            return
+        e = np.sort(e, axis=1)  # symmetric tables: a swapped edge is the same factor
+        self._pair.append((e, ("distance", kind, w, t)))
+        self._dirty()
+
+    def add_potts(self, edges, weight) -> None:
+        """Potts factors ``weight * [x_i != x_j]`` on ``edges [E, 2]`` (batched).
+
+        ``weight`` is one number or one per edge (finite, any sign). Stored as parameters,
+        never as ``K x K`` tables (see :mod:`factors.tables`).
+        """
+        self._add_distance("potts", edges, weight, None, "add_potts")
+
+    def add_truncated_linear(self, edges, weight, truncation=np.inf) -> None:
+        """``weight * min(|x_i - x_j|, truncation)`` on ``edges [E, 2]`` (batched).
+
+        ``weight >= 0`` and ``truncation > 0`` (``inf``: untruncated), scalars or per edge.
+        """
+        self._add_distance(
+            "truncated_linear", edges, weight, truncation, "add_truncated_linear"
+        )
+
+    def add_truncated_quadratic(self, edges, weight, truncation=np.inf) -> None:
+        """``weight * min((x_i - x_j)**2, truncation)`` on ``edges [E, 2]`` (batched)."""
+        self._add_distance(
+            "truncated_quadratic", edges, weight, truncation, "add_truncated_quadratic"
+        )
+
+    def add_sparse_pairwise(self, edges, default, states, values, factor=None) -> None:
+        """Sparse pairwise tables: ``default`` except a few entries (batched).
+
+        Parameters
+        ----------
+        edges : array_like of int, shape [E, 2]
+        default : float or array_like [E]
+            The energy of every joint state not listed.
+        states : array_like of int, shape [m, 2]
+            ``(s_i, s_j)`` of each listed entry, in the order of its edge as given.
+        values : array_like, shape [m]
+        factor : array_like of int, shape [m], optional
+            Which edge each entry belongs to; omitted, every edge gets all ``m`` entries.
+        """
+        what = "add_sparse_pairwise"
+        e = self._pair_edges(edges, what)
+        E = len(e)
+        try:
+            d = np.broadcast_to(np.asarray(default, dtype=np.float64), (E,)).copy()
+        except (ValueError, TypeError):
+            raise FactorError(
+                f"{what}: default must be a number or an array of {E}, got shape "
+                f"{np.shape(default)}"
+            ) from None
+        bad = ~np.isfinite(d)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise FactorError(f"{what}: default of factor {k} is {float(d[k])!r}; energies must be finite")
+        st = (
+            _int_array(states, "states").reshape(-1, 2)
+            if np.size(states)
+            else np.zeros((0, 2), np.int64)
+        )
+        v = np.asarray(values, dtype=np.float64).reshape(-1)
+        if len(v) != len(st):
+            raise FactorError(f"{what}: {len(st)} entry states but {len(v)} values")
+        bad = ~np.isfinite(v)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise FactorError(
+                f"{what}: value of entry {k} is {float(v[k])!r}; energies must be finite "
+                "(express impossible states with add_forbidden / hard constraints)"
+            )
+        if factor is None:
+            fac = np.repeat(np.arange(E), len(st))
+            st, v = np.tile(st, (E, 1)), np.tile(v, E)
+        else:
+            fac = _int_array(factor, "factor").reshape(-1)
+            if len(fac) != len(st):
+                raise FactorError(f"{what}: {len(st)} entry states but {len(fac)} factor indices")
+            bad = (fac < 0) | (fac >= E)
+            if bad.any():
+                k = int(np.argmax(bad))
+                raise FactorError(
+                    f"{what}: entry {k} names factor {int(fac[k])}, out of range [0, {E})"
+                )
+        if not E:
+            return
+        ns = self.n_states
+        lim = ns[e[fac]]
+        bad = (st < 0) | (st >= lim)
+        if bad.any():
+            k, c = (int(i) for i in np.argwhere(bad)[0])
+            raise FactorError(
+                f"{what}: entry {k % max(len(states) if factor is None else len(st), 1)} of "
+                f"factor {int(fac[k])}: state {int(st[k, c])} of variable {int(e[fac[k], c])} "
+                f"out of range [0, {int(lim[k, c])})"
+            )
+        swap = e[:, 0] > e[:, 1]
+        e = np.where(swap[:, None], e[:, ::-1], e)
+        st = np.where(swap[fac][:, None], st[:, ::-1], st)
+        K = int(ns.max())
+        key = (fac * K + st[:, 0]) * K + st[:, 1]
+        order = np.argsort(key, kind="stable")
+        key, fac, st, v = key[order], fac[order], st[order], v[order]
+        dup = key[1:] == key[:-1]
+        if dup.any():
+            k = int(np.argmax(dup)) + 1
+            raise FactorError(
+                f"{what}: factor {int(fac[k])} lists state ({int(st[k, 0])}, {int(st[k, 1])}) "
+                "twice"
+            )
+        ptr = np.concatenate([[0], np.cumsum(np.bincount(fac, minlength=E))]).astype(np.int64)
+        self._pair.append((e.copy(), ("sparse", d, ptr, st.copy(), v.copy())))
+        self._dirty()
+
     def add_factor(self, scope: Sequence, table, name: str | None = None) -> None:
         """Add one table factor of any arity on ``scope`` (indices or names, any order)."""
         what = f"factor {name!r}" if name else f"factor on {list(scope)}"
@@ -691,6 +927,23 @@ class FactorGraph:
             self.add_forbidden(factor.scope, factor.assignments)
         elif isinstance(factor, AtMostOne):
             self.add_at_most_one(factor.scope, factor.states)
+        elif isinstance(factor, Potts):
+            self.add_potts([self.index(list(factor.scope))], factor.weight)
+        elif isinstance(factor, TruncatedLinear):
+            self.add_truncated_linear(
+                [self.index(list(factor.scope))], factor.weight, factor.truncation
+            )
+        elif isinstance(factor, TruncatedQuadratic):
+            self.add_truncated_quadratic(
+                [self.index(list(factor.scope))], factor.weight, factor.truncation
+            )
+        elif isinstance(factor, SparsePairwise):
+            ent = dict(factor.entries)
+            st = np.array(list(ent.keys()), dtype=np.int64).reshape(-1, 2)
+            self.add_sparse_pairwise(
+                [self.index(list(factor.scope))], factor.default, st,
+                np.array(list(ent.values()), dtype=np.float64),
+            )
         elif isinstance(factor, MutualExclusion):
             if len(factor.scope) != 2:
                 raise FactorError(f"MutualExclusion needs 2 variables, got {factor.scope}")
@@ -710,13 +963,46 @@ class FactorGraph:
         for v, t in self._unary:
             np.add.at(unary, (v[:, None], np.arange(t.shape[1])[None, :]), t)
         edges = [e for e, _ in self._pair]
-        tabs = []
+        tabs, dense_rows = [], []
+        dist: dict[str, list] = {k: [] for k in DISTANCE_KINDS}
+        sparse = []
+        row = 0
         for e, t in self._pair:
-            pt = np.zeros((len(e), K, K))
-            pt[:, : t.shape[-2], : t.shape[-1]] = t
-            tabs.append(pt)
+            rows = np.arange(row, row + len(e))
+            row += len(e)
+            if isinstance(t, tuple) and t[0] == "distance":
+                dist[t[1]].append((rows, t[2], t[3]))
+            elif isinstance(t, tuple):
+                sparse.append((rows,) + t[1:])
+            else:
+                pt = np.zeros((len(e), K, K))
+                pt[:, : t.shape[-2], : t.shape[-1]] = t
+                tabs.append(pt)
+                dense_rows.append(rows)
         edges_a = np.concatenate(edges) if edges else np.zeros((0, 2), np.int64)
         pair_a = np.concatenate(tabs) if tabs else np.zeros((0, K, K))
+        dense_idx = np.concatenate(dense_rows) if dense_rows else np.zeros(0, np.int64)
+        compact = []
+        for kind in DISTANCE_KINDS:
+            if dist[kind]:
+                compact.append(DistanceTables(
+                    kind,
+                    _ro(np.concatenate([r for r, _, _ in dist[kind]]).astype(np.int64)),
+                    _ro(np.concatenate([w for _, w, _ in dist[kind]])),
+                    _ro(np.concatenate([t for _, _, t in dist[kind]])),
+                ))
+        if sparse:
+            ptrs, off = [np.zeros(1, np.int64)], 0
+            for _, _, ptr, _, _ in sparse:
+                ptrs.append(ptr[1:] + off)
+                off += int(ptr[-1])
+            compact.append(SparseTables(
+                _ro(np.concatenate([r for r, *_ in sparse]).astype(np.int64)),
+                _ro(np.concatenate([d for _, d, *_ in sparse])),
+                _ro(np.concatenate(ptrs)),
+                _ro(np.concatenate([s for *_, s, _ in sparse]).reshape(-1, 2).astype(np.int64)),
+                _ro(np.concatenate([v for *_, v in sparse])),
+            ))
         by_arity: dict[int, list] = {}
         for s, t in self._high:
             by_arity.setdefault(s.shape[1], []).append((s, t))
@@ -752,7 +1038,9 @@ class FactorGraph:
             n_states=_ro(ns.copy()),
             unary=_ro(unary),
             edges=_ro(edges_a.astype(np.int64)),
-            pairwise=_ro(pair_a),
+            dense_index=_ro(dense_idx.astype(np.int64)),
+            dense_tables=_ro(pair_a),
+            compact=tuple(compact),
             higher=tuple(higher),
             forbidden=forbidden,
             amo_ptr=_ro(amo_ptr),
