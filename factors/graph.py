@@ -192,16 +192,14 @@ class CompiledGraph:
         arrs += [a for pair in self.forbidden for a in pair]
         return int(sum(a.nbytes for a in arrs) + sum(g.nbytes for g in self.compact))
 
-    def pair_rows(self, var_rows: np.ndarray, edge_rows: np.ndarray, other_states: np.ndarray,
-                  side: int) -> np.ndarray:
+    def pair_rows(self, edge_rows: np.ndarray, other_states: np.ndarray, side: int) -> np.ndarray:
         """Local energies of pairwise factors as functions of one end's state.
 
         For each ``k``, ``out[k, s]`` is factor ``edge_rows[k]``'s energy with the variable at
         ``side`` (0: ``edges[., 0]``, 1: ``edges[., 1]``) in state ``s`` and the other end in
         ``other_states[k]``; O(K) per factor for compact kinds (O(K + entries) for sparse),
-        padded states included. ``var_rows`` is unused and kept for symmetry with callers.
+        padded states included (no dense table is built).
         """
-        del var_rows
         K = self.max_states
         rows = np.asarray(edge_rows, dtype=np.int64)
         out = np.empty((len(rows), K))

@@ -22,7 +22,8 @@ __all__ = ["ICM", "color_classes"]
 
 
 def _interaction_pairs(g: CompiledGraph) -> np.ndarray:
-    parts = [g.merged_pairwise[0]]
+    # compact pairwise factors: the raw edges (same pairs, no dense view built)
+    parts = [g.edges if g.has_compact else g.merged_pairwise[0]]
     hv, _ = g.hard_pairs
     parts.append(hv[hv[:, 0] != hv[:, 1]])
     cliques = [grp.scopes for grp in g.higher] + [s for s, _ in g.forbidden if s.shape[1] > 2]
@@ -164,7 +165,10 @@ class _ICMEngine:
         col = np.zeros(n, np.int64)
         for c, cls in enumerate(self.classes):
             col[cls] = c
-        self.E, self.P = g.merged_pairwise
+        # compact pairwise factors (Potts, truncated, sparse) are read through
+        # CompiledGraph.pair_rows: O(K) per factor and no [E, K, K] tables
+        self.compact = g.has_compact
+        self.E, self.P = (g.edges, None) if self.compact else g.merged_pairwise
         hv, hs = g.hard_pairs
         self_conf = hv[:, 0] == hv[:, 1]
         self.forbid_state = np.zeros((n, K), np.int64)
@@ -196,10 +200,16 @@ class _ICMEngine:
         cls, pos, pa, pb, ha, hb, hi, fb = self.plans[c]
         loc = self.base[cls]  # fancy indexing copies
         E, P = self.E, self.P
-        if len(pa):
-            np.add.at(loc, pos[E[pa, 0]], P[pa, :, x[E[pa, 1]]])
-        if len(pb):
-            np.add.at(loc, pos[E[pb, 1]], P[pb, x[E[pb, 0]], :])
+        if self.compact:
+            if len(pa):
+                np.add.at(loc, pos[E[pa, 0]], g.pair_rows(pa, x[E[pa, 1]], 0))
+            if len(pb):
+                np.add.at(loc, pos[E[pb, 1]], g.pair_rows(pb, x[E[pb, 0]], 1))
+        else:
+            if len(pa):
+                np.add.at(loc, pos[E[pa, 0]], P[pa, :, x[E[pa, 1]]])
+            if len(pb):
+                np.add.at(loc, pos[E[pb, 1]], P[pb, x[E[pb, 0]], :])
         for grp, sels in zip(g.higher, hi, strict=True):
             xs = x[grp.scopes]
             for p_, sel in enumerate(sels):

@@ -197,9 +197,9 @@ def test_pair_rows_match_dense_view():
     other = rng.integers(0, 2, size=len(rows))
     P = c.pairwise
     m = c._pair_mask(rows)
-    np.testing.assert_allclose(c.pair_rows(None, rows, other, 0) * m[rows, :, other],
+    np.testing.assert_allclose(c.pair_rows(rows, other, 0) * m[rows, :, other],
                                P[rows, :, other])
-    np.testing.assert_allclose(c.pair_rows(None, rows, other, 1) * m[rows, other, :],
+    np.testing.assert_allclose(c.pair_rows(rows, other, 1) * m[rows, other, :],
                                P[rows, other, :])
 
 
