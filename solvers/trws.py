@@ -6,12 +6,262 @@ from __future__ import annotations
 import numpy as np
 
 from factors import CompiledGraph
+from factors.tables import SparseTables
 
-from .base import Outcome, Run, Solver, Status, StopReason, optimality_tolerance, register
-from .message_passing import MPGraph, trws_arrays
+from .base import (
+    Outcome,
+    Run,
+    Solver,
+    Status,
+    StopReason,
+    UnsupportedGraph,
+    optimality_tolerance,
+    register,
+)
+from .local_search import Adjacency, coloring
+from .message_passing import MPGraph, _index, _sorted, trws_arrays
 from .pairwise import ensure_feasible, exact_penalty, pairwise_problem, penalised
 
-__all__ = ["TRWS", "mp_setup", "stop_reason"]
+__all__ = [
+    "TRWS",
+    "CompactMP",
+    "compact_bp",
+    "compact_trws",
+    "mp_setup",
+    "stop_reason",
+    "use_compact",
+]
+
+
+def use_compact(graph: CompiledGraph) -> bool:
+    """Whether TRW-S / BP run on the compact tables (no dense ``[E, K, K]``): the graph has
+    compact pairwise factors and no hard constraints (with hard constraints the penalty and
+    repair path of :mod:`solvers.pairwise` needs dense tables)."""
+    return graph.has_compact and not graph.has_hard
+
+
+class CompactMP:
+    """Message-passing structure over a compiled graph's pairwise factors as they are stored:
+    dense tables, distance tables (Potts, truncated linear / quadratic: messages by O(K)
+    distance transforms, see :func:`factors.distance_messages`) and sparse tables (O(K +
+    entries)). Half-edge ``2e`` goes from ``edges[e, 0]`` to ``edges[e, 1]``, ``2e + 1`` back
+    (the layout of :class:`solvers.local_search.Adjacency`); duplicate edges stay separate
+    factors. Same schedule (colour classes) as :class:`solvers.message_passing.MPGraph`.
+    """
+
+    def __init__(self, graph: CompiledGraph, unary: np.ndarray, seed: int = 0) -> None:
+        n, K = unary.shape
+        edges = np.asarray(graph.edges, dtype=np.intp).reshape(-1, 2)
+        E = len(edges)
+        node = np.empty(2 * E, dtype=np.intp)
+        other = np.empty_like(node)
+        node[0::2], node[1::2] = edges[:, 0], edges[:, 1]
+        other[0::2], other[1::2] = edges[:, 1], edges[:, 0]
+        order = np.argsort(node, kind="stable")
+        ptr = np.concatenate([[0], np.cumsum(np.bincount(node, minlength=n))])
+        self.adj = Adjacency(node, other, None, ptr, order)
+        self.graph, self.n, self.K, self.unary = graph, n, K, unary
+        self.classes = coloring(n, edges, seed)
+        self.cls_of = np.empty(n, dtype=np.int64)
+        for c, nodes in enumerate(self.classes):
+            self.cls_of[nodes] = c
+        H = len(node)
+        import scipy.sparse as sp
+
+        self.incoming = sp.csr_array((np.ones(H), (other, np.arange(H))), shape=(n, H))
+        fwd = self.cls_of[other] > self.cls_of[node]
+        self.n_out = np.bincount(node[fwd], minlength=n)
+        self.n_in = np.bincount(node[~fwd], minlength=n)
+        pos = np.empty(n, dtype=np.int64)
+        self.class_data = []
+        for nodes in self.classes:
+            pos[nodes] = np.arange(len(nodes))
+            hs = (
+                order[np.concatenate([np.arange(ptr[i], ptr[i + 1]) for i in nodes])]
+                if len(nodes) else np.zeros(0, np.intp)
+            )
+            m = sp.csr_array(
+                (np.ones(len(hs)), (pos[node[hs]], np.arange(len(hs)))), shape=(len(nodes), len(hs))
+            )
+            f = fwd[hs]
+            self.class_data.append((nodes, hs[f], hs[~f], hs, m, f))
+        kind, gpos = graph._row_kind
+        self.h_kind = kind[np.arange(H) >> 1]
+        self.h_pos = gpos[np.arange(H) >> 1]
+
+    def beliefs(self, M: np.ndarray) -> np.ndarray:
+        return self.unary + (self.incoming @ M if len(M) else 0.0)
+
+    def min_convolve(self, hs: np.ndarray, pre: np.ndarray) -> np.ndarray:
+        """``out[k, t] = min_s pre[k, s] + f_{hs[k]}(s, t)`` (unnormalised), per table kind."""
+        g = self.graph
+        out = np.empty_like(pre)
+        hk, hp, rev = self.h_kind[hs], self.h_pos[hs], (hs & 1).astype(bool)
+        dm = hk < 0
+        if dm.any():
+            T = g.dense_tables[hp[dm]]
+            T = np.where(rev[dm][:, None, None], np.swapaxes(T, 1, 2), T)
+            out[dm] = np.min(pre[dm][:, :, None] + T, axis=1)
+        for gi, grp in enumerate(g.compact):
+            sel = hk == gi
+            if not sel.any():
+                continue
+            if isinstance(grp, SparseTables):
+                for r in (False, True):
+                    ss = sel & (rev == r)
+                    if ss.any():
+                        out[ss] = grp.messages(pre[ss], hp[ss], transpose=r)
+            else:
+                out[sel] = grp.messages(pre[sel], hp[sel])
+        return out
+
+    def message(self, hs: np.ndarray, src_belief: np.ndarray, M: np.ndarray) -> np.ndarray:
+        """New (normalised) messages on half-edges ``hs`` from their senders' beliefs."""
+        m = self.min_convolve(hs, src_belief - M[hs ^ 1])
+        return m - m.min(axis=1, keepdims=True)
+
+    def pair_rows(self, hs: np.ndarray, x_other: np.ndarray) -> np.ndarray:
+        """``f_h(s, x_other)`` over the sender's states ``s`` for half-edges ``hs``."""
+        out = np.empty((len(hs), self.K))
+        e, rev = hs >> 1, (hs & 1).astype(bool)
+        for side in (0, 1):
+            sel = rev == bool(side)
+            if sel.any():
+                out[sel] = self.graph.pair_rows(e[sel], x_other[sel], side)
+        return out
+
+
+def _compact_decode(g: CompactMP, M: np.ndarray) -> np.ndarray:
+    """:func:`solvers.message_passing.decode` on a :class:`CompactMP`."""
+    x = np.zeros(g.n, dtype=np.intp)
+    adj = g.adj
+    for nodes, _, _, hs, m, f in g.class_data:
+        if not len(nodes):
+            continue
+        done = ~f
+        contrib = np.empty((len(hs), g.K))
+        if done.any():
+            h = hs[done]
+            contrib[done] = g.pair_rows(h, x[adj.other[h]])
+        if (~done).any():
+            contrib[~done] = M[hs[~done] ^ 1]
+        c = g.unary[nodes] + (m @ contrib if len(hs) else 0.0)
+        x[nodes] = np.argmin(c, axis=1)
+    return x.astype(np.int64)
+
+
+def _compact_bound(g: CompactMP, M: np.ndarray) -> float:
+    """The TRW-S chain bound of :func:`solvers.message_passing.trws_bound`, with each
+    ``min_{s,t} a(s) + f(s, t) + b(t)`` as ``min_t (min-convolution of a)(t) + b(t)``."""
+    rho = g.beliefs(M)
+    adj = g.adj
+    ns = np.maximum(np.maximum(g.n_in, g.n_out), 1).astype(float)
+    fwd = np.flatnonzero(g.cls_of[adj.other] > g.cls_of[adj.node])
+    b = 0.0
+    if len(fwd):
+        s = adj.node[fwd]
+        a = rho[s] / ns[s, None] - M[fwd ^ 1]
+        b = float((g.min_convolve(fwd, a) - M[fwd]).min(axis=1).sum())
+    w = (ns - g.n_out) / ns
+    return b + float((w * rho.min(axis=1)).sum())
+
+
+def compact_trws(g: CompactMP, *, max_iter=100, tol=1e-7, time_limit=None, energy=None,
+                 report=None):
+    """:func:`solvers.message_passing.trws_arrays` on a :class:`CompactMP` (same schedule,
+    messages, bound and decoding; no dense tables)."""
+    import time
+
+    t0 = time.perf_counter()
+    adj = g.adj
+    M = np.zeros((len(adj.node), g.K))
+    gamma = 1.0 / np.maximum(np.maximum(g.n_in, g.n_out), 1).astype(float)
+    bounds: list[float] = []
+    best_x, best_e, converged = None, np.inf, False
+    for _ in range(max_iter):
+        for direction in (0, 1):
+            seq = g.class_data if direction == 0 else g.class_data[::-1]
+            for nodes, hf, hb, hs, m, _f in seq:
+                out = hf if direction == 0 else hb
+                if not len(out):
+                    continue
+                rho = g.unary[nodes] + (m @ M[hs ^ 1] if len(hs) else 0.0)
+                pos = (np.searchsorted(nodes, adj.node[out]) if _sorted(nodes)
+                       else _index(nodes, adj.node[out]))
+                M[out] = g.message(out, gamma[adj.node[out], None] * rho[pos], M)
+            if direction == 0:
+                bounds.append(_compact_bound(g, M))
+        x = _compact_decode(g, M)
+        e = energy(x) if energy is not None else np.nan
+        if e < best_e:
+            best_x, best_e = x, e
+        if report is not None and report(best_x, best_e, max(bounds)):
+            break
+        if len(bounds) > 1 and abs(bounds[-1] - bounds[-2]) <= tol * (1.0 + abs(bounds[-1])):
+            converged = True
+            break
+        if time_limit is not None and time.perf_counter() - t0 > time_limit:
+            break
+    if best_x is None:
+        best_x = _compact_decode(g, M)
+        best_e = energy(best_x) if energy is not None else np.nan
+    return best_x, best_e, bounds, converged
+
+
+def compact_bp(g: CompactMP, *, max_iter=100, damping=0.5, tol=1e-6, time_limit=None,
+               energy=None, report=None):
+    """:func:`solvers.message_passing.bp_arrays` on a :class:`CompactMP`."""
+    import time
+
+    if not 0.0 <= damping < 1.0:
+        raise ValueError(f"damping must be in [0, 1), got {damping}")
+    t0 = time.perf_counter()
+    H = len(g.adj.node)
+    M = np.zeros((H, g.K))
+    hs = np.arange(H)
+    best_x, best_e, converged = None, np.inf, False
+    for _ in range(max_iter):
+        if H:
+            rho = g.beliefs(M)
+            new = damping * M + (1.0 - damping) * g.message(hs, rho[g.adj.node], M)
+            delta = float(np.abs(new - M).max())
+            M = new
+        else:
+            delta = 0.0
+        x = _compact_decode(g, M)
+        e = energy(x) if energy is not None else np.nan
+        if e < best_e:
+            best_x, best_e = x, e
+        if report is not None and report(best_x, best_e):
+            break
+        if delta <= tol:
+            converged = True
+            break
+        if time_limit is not None and time.perf_counter() - t0 > time_limit:
+            break
+    if best_x is None:
+        best_x = _compact_decode(g, M)
+        best_e = energy(best_x) if energy is not None else np.nan
+    return best_x, best_e, converged
+
+
+def compact_setup(graph: CompiledGraph, seed: int, solver: str) -> CompactMP:
+    """Unary with padded states at a large finite cost, and the :class:`CompactMP`."""
+    if not graph.is_pairwise:
+        raise UnsupportedGraph(f"{solver} handles pairwise graphs only")
+    unary = np.asarray(graph.unary, dtype=float)
+    mask = graph.state_mask
+    if not mask.all():
+        um = np.where(mask, unary, np.nan)
+        rng = float(np.nansum(np.nanmax(um, axis=1) - np.nanmin(um, axis=1)))
+        if len(graph.dense_index):
+            rng += float(np.ptp(graph.dense_tables.reshape(len(graph.dense_index), -1), 1).sum())
+        for grp in graph.compact:
+            e = graph.edges[grp.index]
+            k = np.maximum(graph.n_states[e[:, 0]], graph.n_states[e[:, 1]])
+            rng += float(grp.value_range(k).sum())
+        unary = np.where(mask, unary, 10.0 * (1.0 + rng))
+    return CompactMP(graph, unary, seed)
 
 
 def mp_setup(graph: CompiledGraph, penalty, seed: int, solver: str):
@@ -69,6 +319,8 @@ class TRWS(Solver):
         self.seed = seed
 
     def _solve(self, graph: CompiledGraph, init, run: Run) -> Outcome:
+        if use_compact(graph):
+            return self._solve_compact(graph, init, run)
         p, unary, edges, tables, P, g = mp_setup(graph, self.penalty, self.seed, "trws")
         if init is not None:
             run.report(init)
@@ -101,6 +353,27 @@ class TRWS(Solver):
         else:
             status = Status.FEASIBLE
         return Outcome(x, status=status, bound=bound, info=info, stop_reason=stop)
+
+
+    def _solve_compact(self, graph: CompiledGraph, init, run: Run) -> Outcome:
+        g = compact_setup(graph, self.seed, "trws")
+        if init is not None:
+            run.report(init)
+        x, _, bounds, conv = compact_trws(
+            g, max_iter=self.max_iter, tol=self.tol, time_limit=run.time_left(),
+            energy=lambda x: float(graph.soft_energy(x)),
+            report=lambda x, e, b: run.report(x, bound=b + graph.constant),
+        )
+        stop = stop_reason(run, conv)
+        if init is not None and graph.energy(init) < graph.energy(x):
+            x = np.asarray(init)
+        info = {"bounds": [b + graph.constant for b in bounds], "iterations": len(bounds),
+                "compact_tables": True}
+        bound = max(bounds) + graph.constant if bounds else None
+        e = float(graph.energy(x))
+        ok = bound is not None and np.isfinite(e) and e - bound <= optimality_tolerance(e)
+        return Outcome(x, status=Status.OPTIMAL if ok else Status.FEASIBLE, bound=bound,
+                       info=info, stop_reason=stop)
 
 
 def stop_reason(run: Run, converged: bool) -> StopReason:
