@@ -148,10 +148,36 @@ def distance_messages(kind: str, pre: np.ndarray, weight, truncation) -> np.ndar
         bwd = -w * s + np.minimum.accumulate((pre + w * s)[:, ::-1], axis=1)[:, ::-1]
         dt = np.minimum(fwd, bwd)
     elif kind == TRUNCATED_QUADRATIC:
+        R = _band_radius(T, K)
+        if R is not None:  # only |s - t| < sqrt(T) can beat the truncation: 2R + 1 shifts
+            return _quadratic_band(pre, w, T, lo, R)
         dt = _parabola_envelope(pre, w[:, 0])
     else:
         raise FactorError(f"unknown table kind {kind!r}")
     return np.minimum(dt, lo + w * T)
+
+
+BAND_MAX_RADIUS = 3  # truncated quadratic: shifts instead of the envelope up to this radius
+
+
+def _band_radius(T: np.ndarray, K: int) -> int | None:
+    """Largest ``|d|`` with ``d**2 < T`` over the rows, when small enough for the band form."""
+    tmax = float(T.max())
+    if not np.isfinite(tmax):
+        return None
+    R = min(int(np.ceil(np.sqrt(tmax))) - 1, K - 1)
+    return R if R <= BAND_MAX_RADIUS else None
+
+
+def _quadratic_band(pre, w, T, lo, R: int) -> np.ndarray:
+    """``min(min pre + w T, min_{|d| <= R} pre[t + d] + w min(d^2, T))``: exact when every
+    ``d`` with ``d**2 < T`` has ``|d| <= R`` (beyond it the term is ``>= min pre + w T``)."""
+    out = np.minimum(pre, lo + w * T)
+    for d in range(1, R + 1):
+        c = w * np.minimum(float(d * d), T)
+        np.minimum(out[:, d:], pre[:, :-d] + c, out=out[:, d:])
+        np.minimum(out[:, :-d], pre[:, d:] + c, out=out[:, :-d])
+    return out
 
 
 def _parabola_envelope(pre: np.ndarray, w: np.ndarray) -> np.ndarray:

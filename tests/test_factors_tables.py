@@ -144,14 +144,18 @@ def test_validation_names_the_bad_value(call, match):
 
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("seed", range(4))
-def test_distance_messages_equal_dense_min_convolution(kind, seed):
+@pytest.mark.parametrize("truncations", [(0.5, 1.0, 2.0, 3.5, 9.0, np.inf), (0.5, 4.0, 9.0, 16.0),
+                                         (1.0, 30.0)])
+def test_distance_messages_equal_dense_min_convolution(kind, seed, truncations):
+    # with inf or a large truncation the quadratic kind takes the parabola envelope, with small
+    # finite ones the banded form
     rng = np.random.default_rng(seed)
     H, K = 50, int(rng.integers(1, 12))
     pre = rng.normal(0, 3, size=(H, K))
     pre[rng.random((H, K)) < 0.1] += 1e6  # padded-state-like penalties
     w = rng.uniform(0, 2, size=H) if kind != "potts" else rng.normal(size=H)
     w[:3] = 0.0
-    T = rng.choice([0.5, 1.0, 2.0, 3.5, 9.0, np.inf], size=H)
+    T = rng.choice(truncations, size=H)
     d = np.arange(K)[:, None] - np.arange(K)[None, :]
     if kind == "potts":
         tab = w[:, None, None] * (d != 0)[None]
