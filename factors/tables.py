@@ -181,49 +181,53 @@ def _quadratic_band(pre, w, T, lo, R: int) -> np.ndarray:
 
 
 def _parabola_envelope(pre: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """``min_s pre[h, s] + w[h] (t - s)**2`` for every row (lower envelope of parabolas)."""
+    """``min_s pre[h, s] + w[h] (t - s)**2`` for every row: the lower envelope of the parabolas
+    ``(t - s)**2 + pre[h, s] / w[h]`` (Felzenszwalb & Huttenlocher), one pass over ``q`` for all
+    rows at once (flat indices; the pops of each step only touch the rows that pop)."""
     H, K = pre.shape
     out = np.empty_like(pre)
     flat = w <= 0
-    if flat.any():  # weight 0: the message is the row minimum
+    if flat.any():
         out[flat] = pre[flat].min(axis=1, keepdims=True)
     rows = np.flatnonzero(~flat)
     if not len(rows):
         return out
-    f = pre[rows] / w[rows, None]  # envelope of (t - s)^2 + f[s], scaled back by w
+    f = pre[rows] / w[rows, None]
     R = len(rows)
-    r = np.arange(R)
-    v = np.zeros((R, K), np.int64)  # parabola apexes in the envelope
-    z = np.empty((R, K + 1))  # boundaries between them
-    z[:, 0], z[:, 1] = -np.inf, np.inf
+    apex = (f + np.arange(K, dtype=float)[None, :] ** 2).ravel()  # f[s] + s^2
+    base = np.arange(R) * K
+    zb = np.arange(R) * (K + 1)
+    v = np.zeros(R * K, np.int64)
+    z = np.empty(R * (K + 1))
+    z[zb], z[zb + 1] = -np.inf, np.inf
     k = np.zeros(R, np.int64)
     for q in range(1, K):
-        fq = f[:, q] + q * q
-        act = np.ones(R, bool)
-        s = np.empty(R)
-        while True:
-            vk = v[r, k]
-            s_new = (fq - (f[r, vk] + vk * vk)) / (2.0 * q - 2.0 * vk)
-            s = np.where(act, s_new, s)
-            pop = act & (s <= z[r, k])
-            if not pop.any():
-                break
-            k = k - pop
-            act = pop
-        k = k + 1
-        v[r, k] = q
-        z[r, k] = s
-        z[r, k + 1] = np.inf
+        fq = apex[base + q]
+        vk = v[base + k]
+        s = (fq - apex[base + vk]) / (2.0 * (q - vk))
+        pop = s <= z[zb + k]
+        while pop.any():
+            idx = np.flatnonzero(pop)
+            k[idx] -= 1
+            vk = v[base[idx] + k[idx]]
+            s_i = (fq[idx] - apex[base[idx] + vk]) / (2.0 * (q - vk))
+            s[idx] = s_i
+            pop = np.zeros(R, bool)
+            pop[idx] = s_i <= z[zb[idx] + k[idx]]
+        k += 1
+        v[base + k] = q
+        z[zb + k] = s
+        z[zb + k + 1] = np.inf
     k = np.zeros(R, np.int64)
     res = np.empty((R, K))
+    fl = f.ravel()
     for p in range(K):
-        while True:
-            adv = z[r, k + 1] < p
-            if not adv.any():
-                break
-            k = k + adv
-        vk = v[r, k]
-        res[:, p] = (p - vk) ** 2 + f[r, vk]
+        adv = z[zb + k + 1] < p
+        while adv.any():
+            k += adv
+            adv = z[zb + k + 1] < p
+        vk = v[base + k]
+        res[:, p] = (p - vk) ** 2 + fl[base + vk]
     out[rows] = res * w[rows, None]
     return out
 
