@@ -193,6 +193,43 @@ class _ICMEngine:
             fb = [[np.flatnonzero(col[sc[:, k]] == c) for k in range(sc.shape[1])] for sc, _ in big]
             self.plans.append((cls, pos, pa, pb, ha, hb, hi, fb))
         self.big = big
+        if self.compact:
+            self.compact_plans = [self._compact_plan(pl) for pl in self.plans]
+
+    def _compact_plan(self, plan):
+        """Per side (the class variable first / second on the edge): its position in the
+        class, the other end, and the factors split into Potts (weights) and the rest."""
+        g, E = self.g, self.E
+        cls, pos, pa, pb = plan[:4]
+        kind, gpos = g._row_kind
+        potts = [gi for gi, grp in enumerate(g.compact) if grp.kind == "potts"]
+        out = []
+        for side, rows in ((0, pa), (1, pb)):
+            isp = np.isin(kind[rows], potts)
+            pr, rr = rows[isp], rows[~isp]
+            w = np.zeros(len(pr))
+            for gi in potts:
+                m = kind[pr] == gi
+                w[m] = g.compact[gi].weight[gpos[pr[m]]]
+            out.append((side, pos[E[pr, side]], E[pr, 1 - side], w,
+                        rr, pos[E[rr, side]], E[rr, 1 - side]))
+        return out
+
+    def _compact_pairs(self, x: np.ndarray, c: int, loc: np.ndarray) -> None:
+        """Add the pairwise local energies of class ``c`` read from compact tables: Potts in
+        O(1) per factor (``w`` on every state, ``-w`` on the neighbour's), the other kinds as
+        O(K) rows (:meth:`factors.CompiledGraph.pair_rows`); sums by ``bincount``."""
+        nc, K = loc.shape
+        acc = np.zeros(nc * K)
+        for side, pv, po, w, rr, rv, ro in self.compact_plans[c]:
+            if len(pv):
+                loc += np.bincount(pv, w, minlength=nc)[:, None]
+                acc -= np.bincount(pv * K + x[po], w, minlength=nc * K)
+            if len(rr):
+                vals = self.g.pair_rows(rr, x[ro], side)
+                idx = (rv[:, None] * K + np.arange(K)[None, :]).ravel()
+                acc += np.bincount(idx, vals.ravel(), minlength=nc * K)
+        loc += acc.reshape(nc, K)
 
     def local(self, x: np.ndarray, c: int):
         """Local energies and violation counts ``[len(class), K]`` for colour class ``c``."""
@@ -201,10 +238,7 @@ class _ICMEngine:
         loc = self.base[cls]  # fancy indexing copies
         E, P = self.E, self.P
         if self.compact:
-            if len(pa):
-                np.add.at(loc, pos[E[pa, 0]], g.pair_rows(pa, x[E[pa, 1]], 0))
-            if len(pb):
-                np.add.at(loc, pos[E[pb, 1]], g.pair_rows(pb, x[E[pb, 0]], 1))
+            self._compact_pairs(x, c, loc)
         else:
             if len(pa):
                 np.add.at(loc, pos[E[pa, 0]], P[pa, :, x[E[pa, 1]]])
