@@ -9,7 +9,15 @@ from factors import CompiledGraph
 from .base import Outcome, Run, Solver, Status, register
 from .message_passing import bp_arrays
 from .pairwise import ensure_feasible
-from .trws import compact_bp, compact_setup, mp_setup, stop_reason, use_compact
+from .trws import (
+    compact_bp,
+    compact_repair,
+    compact_setup,
+    mp_setup,
+    penalised_energy,
+    stop_reason,
+    use_compact,
+)
 
 __all__ = ["BeliefPropagation"]
 
@@ -59,19 +67,29 @@ class BeliefPropagation(Solver):
     def _solve(self, graph: CompiledGraph, init, run: Run) -> Outcome:
         if not 0.0 <= float(self.damping) < 1.0:
             raise ValueError(f"damping must be in [0, 1), got {self.damping}")
-        if use_compact(graph):  # compact tables, no hard constraints: no dense [E, K, K]
-            g = compact_setup(graph, self.seed, "bp")
+        if use_compact(graph):  # compact tables: no dense [E, K, K]
+            g, P = compact_setup(graph, self.seed, "bp", self.penalty)
             if init is not None:
                 run.report(init)
+
+            def rep_c(x, e):
+                feas = not graph.has_hard or bool(graph.is_feasible(x))
+                return run.report(x) if feas else run.stopped
+
             x, _, conv = compact_bp(
                 g, max_iter=self.max_iter, damping=self.damping, tol=self.tol,
-                time_limit=run.time_left(), energy=lambda x: float(graph.soft_energy(x)),
-                report=lambda x, e: run.report(x),
+                time_limit=run.time_left(), energy=penalised_energy(graph, P), report=rep_c,
             )
+            stop = stop_reason(run, conv)
+            x, infeasible = compact_repair(graph, x, self.seed, run.time_left())
             if init is not None and graph.energy(init) < graph.energy(x):
                 x = np.asarray(init)
-            return Outcome(x, status=Status.FEASIBLE, info={"compact_tables": True},
-                           stop_reason=stop_reason(run, conv))
+            info = {"compact_tables": True}
+            if graph.has_hard:
+                info.update(hard_constraints="penalty+repair", penalty=P)
+            if infeasible:
+                return Outcome(x, status=Status.INFEASIBLE, info=info)
+            return Outcome(x, status=Status.FEASIBLE, info=info, stop_reason=stop)
         p, unary, edges, tables, P, g = mp_setup(graph, self.penalty, self.seed, "bp")
         if init is not None:
             run.report(init)

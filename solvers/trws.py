@@ -34,10 +34,12 @@ __all__ = [
 
 
 def use_compact(graph: CompiledGraph) -> bool:
-    """Whether TRW-S / BP run on the compact tables (no dense ``[E, K, K]``): the graph has
-    compact pairwise factors and no hard constraints (with hard constraints the penalty and
-    repair path of :mod:`solvers.pairwise` needs dense tables)."""
-    return graph.has_compact and not graph.has_hard
+    """Whether TRW-S / BP run on the compact tables (no dense ``[E, K, K]``): the graph is
+    pairwise and has compact pairwise factors. Hard constraints of arity <= 2 then enter as
+    the same stated finite penalty as in :mod:`solvers.pairwise` (small dense tables for the
+    forbidden pairs only), repaired afterwards by ICM's lexicographic moves and, failing
+    that, CP-SAT's nearest feasible labeling."""
+    return graph.has_compact and graph.is_pairwise
 
 
 class CompactMP:
@@ -49,9 +51,16 @@ class CompactMP:
     factors. Same schedule (colour classes) as :class:`solvers.message_passing.MPGraph`.
     """
 
-    def __init__(self, graph: CompiledGraph, unary: np.ndarray, seed: int = 0) -> None:
+    def __init__(self, graph: CompiledGraph, unary: np.ndarray, seed: int = 0,
+                 extra_edges=None, extra_tables=None) -> None:
         n, K = unary.shape
         edges = np.asarray(graph.edges, dtype=np.intp).reshape(-1, 2)
+        E0 = len(edges)
+        # extra dense factors after the graph's own (the penalised hard pairs): kind -2
+        self.extra_tables = (np.zeros((0, K, K)) if extra_tables is None
+                             else np.asarray(extra_tables, dtype=float))
+        if extra_edges is not None and len(extra_edges):
+            edges = np.concatenate([edges, np.asarray(extra_edges, dtype=np.intp)])
         E = len(edges)
         node = np.empty(2 * E, dtype=np.intp)
         other = np.empty_like(node)
@@ -86,6 +95,9 @@ class CompactMP:
             f = fwd[hs]
             self.class_data.append((nodes, hs[f], hs[~f], hs, m, f))
         kind, gpos = graph._row_kind
+        kind = np.concatenate([kind, np.full(E - E0, -2, np.int64)])
+        gpos = np.concatenate([gpos, np.arange(E - E0, dtype=np.int64)])
+        self.e_kind, self.e_pos = kind, gpos
         self.h_kind = kind[np.arange(H) >> 1]
         self.h_pos = gpos[np.arange(H) >> 1]
 
@@ -97,11 +109,12 @@ class CompactMP:
         g = self.graph
         out = np.empty_like(pre)
         hk, hp, rev = self.h_kind[hs], self.h_pos[hs], (hs & 1).astype(bool)
-        dm = hk < 0
-        if dm.any():
-            T = g.dense_tables[hp[dm]]
-            T = np.where(rev[dm][:, None, None], np.swapaxes(T, 1, 2), T)
-            out[dm] = np.min(pre[dm][:, :, None] + T, axis=1)
+        for code, tabs in ((-1, g.dense_tables), (-2, self.extra_tables)):
+            dm = hk == code
+            if dm.any():
+                T = tabs[hp[dm]]
+                T = np.where(rev[dm][:, None, None], np.swapaxes(T, 1, 2), T)
+                out[dm] = np.min(pre[dm][:, :, None] + T, axis=1)
         for gi, grp in enumerate(g.compact):
             sel = hk == gi
             if not sel.any():
@@ -124,10 +137,17 @@ class CompactMP:
         """``f_h(s, x_other)`` over the sender's states ``s`` for half-edges ``hs``."""
         out = np.empty((len(hs), self.K))
         e, rev = hs >> 1, (hs & 1).astype(bool)
+        extra = self.e_kind[e] == -2
         for side in (0, 1):
-            sel = rev == bool(side)
+            sel = (rev == bool(side)) & ~extra
             if sel.any():
                 out[sel] = self.graph.pair_rows(e[sel], x_other[sel], side)
+            sel = (rev == bool(side)) & extra
+            if sel.any():
+                t = self.extra_tables[self.e_pos[e[sel]]]
+                o = x_other[sel]
+                r = np.arange(len(o))
+                out[sel] = t[r, :, o] if side == 0 else t[r, o, :]
         return out
 
 
@@ -245,23 +265,70 @@ def compact_bp(g: CompactMP, *, max_iter=100, damping=0.5, tol=1e-6, time_limit=
     return best_x, best_e, converged
 
 
-def compact_setup(graph: CompiledGraph, seed: int, solver: str) -> CompactMP:
-    """Unary with padded states at a large finite cost, and the :class:`CompactMP`."""
+def compact_setup(graph: CompiledGraph, seed: int, solver: str, penalty="auto"):
+    """``(CompactMP, P)``: hard constraints of arity <= 2 at the finite penalty ``P`` (0
+    without any; ``"auto"``: one plus the total range of the soft terms, an upper bound of
+    :func:`solvers.pairwise.exact_penalty`'s), padded states at ``10 (1 + range + P)``."""
     if not graph.is_pairwise:
         raise UnsupportedGraph(f"{solver} handles pairwise graphs only")
-    unary = np.asarray(graph.unary, dtype=float)
+    unary = np.array(graph.unary, dtype=float)
     mask = graph.state_mask
+    um = np.where(mask, unary, np.nan)
+    rng = float(np.nansum(np.nanmax(um, axis=1) - np.nanmin(um, axis=1))) if len(um) else 0.0
+    if len(graph.dense_index):
+        rng += float(np.ptp(graph.dense_tables.reshape(len(graph.dense_index), -1), 1).sum())
+    for grp in graph.compact:
+        e = graph.edges[grp.index]
+        k = np.maximum(graph.n_states[e[:, 0]], graph.n_states[e[:, 1]])
+        rng += float(grp.value_range(k).sum())
+    P, extra_e, extra_t = 0.0, None, None
+    if graph.has_hard:
+        if isinstance(penalty, str):
+            if penalty != "auto":
+                raise ValueError(f"penalty must be 'auto' or a positive number, got {penalty!r}")
+            P = 1.0 + rng
+        else:
+            P = float(penalty)
+        if not (np.isfinite(P) and P > 0):
+            raise ValueError(f"penalty must be positive and finite, got {P}")
+        hv, hs = graph.hard_pairs
+        single = hv[:, 0] == hv[:, 1]
+        np.add.at(unary, (hv[single, 0], hs[single, 0]), P)
+        hv, hs = hv[~single], hs[~single]
+        sw = hv[:, 0] > hv[:, 1]
+        extra_e = np.where(sw[:, None], hv[:, ::-1], hv)
+        hs = np.where(sw[:, None], hs[:, ::-1], hs)
+        extra_t = np.zeros((len(hv), unary.shape[1], unary.shape[1]))
+        extra_t[np.arange(len(hv)), hs[:, 0], hs[:, 1]] = P
     if not mask.all():
-        um = np.where(mask, unary, np.nan)
-        rng = float(np.nansum(np.nanmax(um, axis=1) - np.nanmin(um, axis=1)))
-        if len(graph.dense_index):
-            rng += float(np.ptp(graph.dense_tables.reshape(len(graph.dense_index), -1), 1).sum())
-        for grp in graph.compact:
-            e = graph.edges[grp.index]
-            k = np.maximum(graph.n_states[e[:, 0]], graph.n_states[e[:, 1]])
-            rng += float(grp.value_range(k).sum())
-        unary = np.where(mask, unary, 10.0 * (1.0 + rng))
-    return CompactMP(graph, unary, seed)
+        unary = np.where(mask, unary, 10.0 * (1.0 + rng + P))
+    return CompactMP(graph, unary, seed, extra_e, extra_t), P
+
+
+def penalised_energy(graph: CompiledGraph, P: float):
+    """The energy message passing minimises: soft energy plus ``P`` per broken constraint."""
+    if not graph.has_hard:
+        return lambda x: float(graph.soft_energy(x))
+    return lambda x: float(graph.soft_energy(x) + P * graph.violations(x))
+
+
+def compact_repair(graph: CompiledGraph, x, seed: int, time_limit):
+    """``(labels, infeasible)``: ICM's lexicographic (violations, energy) moves on the compact
+    tables from ``x``, then CP-SAT's nearest feasible labeling when still infeasible."""
+    x = np.asarray(x, dtype=np.int64)
+    if not graph.has_hard or bool(graph.is_feasible(x)):
+        return x, False
+    from .base import Run
+    from .feasibility import RepairStatus
+    from .feasibility import repair as cp_repair
+    from .icm import _ICMEngine
+
+    x = _ICMEngine(graph, seed).run(x, 50, Run(graph, None, None))[0]
+    if bool(graph.is_feasible(x)) or (time_limit is not None and time_limit <= 0):
+        return x, False
+    y, st = cp_repair(graph, x, seed=seed,
+                      time_limit=10.0 if time_limit is None else min(10.0, time_limit))
+    return np.asarray(y, dtype=np.int64), st == RepairStatus.INFEASIBLE
 
 
 def mp_setup(graph: CompiledGraph, penalty, seed: int, solver: str):
@@ -356,19 +423,28 @@ class TRWS(Solver):
 
 
     def _solve_compact(self, graph: CompiledGraph, init, run: Run) -> Outcome:
-        g = compact_setup(graph, self.seed, "trws")
+        g, P = compact_setup(graph, self.seed, "trws", self.penalty)
         if init is not None:
             run.report(init)
+
+        def rep(x, e, b):
+            feas = not graph.has_hard or bool(graph.is_feasible(x))
+            return run.report(x if feas else None, bound=b + graph.constant)
+
         x, _, bounds, conv = compact_trws(
             g, max_iter=self.max_iter, tol=self.tol, time_limit=run.time_left(),
-            energy=lambda x: float(graph.soft_energy(x)),
-            report=lambda x, e, b: run.report(x, bound=b + graph.constant),
+            energy=penalised_energy(graph, P), report=rep,
         )
         stop = stop_reason(run, conv)
+        x, infeasible = compact_repair(graph, x, self.seed, run.time_left())
         if init is not None and graph.energy(init) < graph.energy(x):
             x = np.asarray(init)
         info = {"bounds": [b + graph.constant for b in bounds], "iterations": len(bounds),
                 "compact_tables": True}
+        if graph.has_hard:
+            info.update(hard_constraints="penalty+repair", penalty=P)
+        if infeasible:
+            return Outcome(x, status=Status.INFEASIBLE, info=info)
         bound = max(bounds) + graph.constant if bounds else None
         e = float(graph.energy(x))
         ok = bound is not None and np.isfinite(e) and e - bound <= optimality_tolerance(e)

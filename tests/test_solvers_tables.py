@@ -17,11 +17,19 @@ SEEDS = range(6)
 def _graphs(n=5, **kw):
     out = [(s, *compact_graph(s, n=n, **kw)) for s in SEEDS]
     out += [(s, *compact_graph(s, n=n, K=2, **kw)) for s in SEEDS[:3]]  # binary: QPBO family
-    g, ref = compact_graph(99, n=n)
-    for h in (g, ref):  # hard constraints next to compact tables
-        h.add_exclusions([[0, 1]], (1, 1))
-        h.add_forbidden([2], [[0]])
-    return out + [(99, g, ref)]
+    for seed in range(99, 105):  # hard constraints next to compact tables
+        g, ref = compact_graph(seed, n=n)
+        rng = np.random.default_rng(seed)
+        ns = g.compile().n_states
+        for h in (g, ref):
+            h.add_exclusions([[0, 1]], (1, 1))
+            h.add_forbidden([2], [[int(rng.integers(ns[2]))]])
+            h.add_forbidden([3, 4], [[0, 0], [1, 1]])
+            h.add_at_most_one([1, 2, 4], [0, 0, 0])
+            if seed == 104:  # infeasible: every state of variable 0 forbidden
+                h.add_forbidden([0], np.arange(ns[0])[:, None])
+        out.append((seed, g, ref))
+    return out
 
 
 @pytest.mark.parametrize("name", [s for s in solvers.registered() if s in solvers.available()])
@@ -124,3 +132,15 @@ def test_trws_bp_compact_equal_dense_and_build_no_dense_view(name):
     assert a.energy == pytest.approx(b.energy, rel=1e-9)
     if name == "trws":
         np.testing.assert_allclose(a.info["bounds"], b.info["bounds"], rtol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["trws", "bp"])
+def test_trws_bp_compact_with_hard_constraints_build_no_dense_view(name):
+    g, _ = grid(6, 6, 5, 2)
+    g.add_exclusions([[0, 1], [5, 6]], (1, 1))
+    g.add_forbidden([7], [[0], [1]])
+    c = g.compile()
+    r = solvers.solve(c, name, max_iter=20)
+    assert r.info["compact_tables"] and r.info["hard_constraints"] == "penalty+repair"
+    assert np.isfinite(r.energy) and bool(c.is_feasible(r.labels))
+    assert "pairwise" not in c.__dict__
