@@ -1,8 +1,8 @@
 """Compact pairwise tables against their dense equivalent, in one process.
 
-Two models: a Potts grid (random unaries) and a stereo-like grid (truncated linear pairwise
+Three models: a Potts grid (random unaries), a stereo-like grid (truncated linear pairwise
 terms, unaries from a synthetic rectified image pair with a piecewise-constant disparity
-map). Each is built twice: with the compact factor types (``add_potts`` /
+map) and a denoising-like grid (truncated quadratic, T = 25: the parabola-envelope path). Each is built twice: with the compact factor types (``add_potts`` /
 ``add_truncated_linear``) and with the same energies as dense ``[K, K]`` tables. Printed and
 written: bytes of the compiled graph, peak Python-traced memory of a TRW-S run, TRW-S and
 ICM seconds per sweep (median of ``--repeats``), and compact/dense ratios; plus a check that
@@ -56,6 +56,16 @@ def stereo_model(size: int, K: int, seed: int = 0):
     return U, grid_edges(h, w), "truncated_linear", 1.0, 2.0
 
 
+def quadratic_model(size: int, K: int, seed: int = 0):
+    """Denoising-like: noisy observations of a smooth ramp, truncated quadratic smoothness with
+    ``T = 25`` (radius 4: the parabola-envelope path, not the banded one)."""
+    rng = np.random.default_rng(seed)
+    truth = (np.add.outer(np.arange(size), np.arange(size)) * (K - 1) / (2 * size - 2))
+    obs = truth.ravel() + rng.normal(0, 2.0, size=size * size)
+    U = 0.5 * np.minimum((obs[:, None] - np.arange(K)[None, :]) ** 2, 16.0)
+    return U, grid_edges(size, size), "truncated_quadratic", 0.3, 25.0
+
+
 def build(U, E, kind, weight, trunc, compact: bool) -> FactorGraph:
     n, K = U.shape
     g = FactorGraph()
@@ -64,11 +74,18 @@ def build(U, E, kind, weight, trunc, compact: bool) -> FactorGraph:
     if compact:
         if kind == "potts":
             g.add_potts(E, weight)
-        else:
+        elif kind == "truncated_linear":
             g.add_truncated_linear(E, weight, trunc)
+        else:
+            g.add_truncated_quadratic(E, weight, trunc)
     else:
         dd = np.arange(K)[:, None] - np.arange(K)[None, :]
-        t = weight * (dd != 0) if kind == "potts" else weight * np.minimum(np.abs(dd), trunc)
+        if kind == "potts":
+            t = weight * (dd != 0)
+        elif kind == "truncated_linear":
+            t = weight * np.minimum(np.abs(dd), trunc)
+        else:
+            t = weight * np.minimum(dd * dd, trunc)
         g.add_pairwise(E, t.astype(float))
     return g
 
@@ -111,7 +128,9 @@ def main(argv=None) -> int:
     res = {"command": "python benchmarks/table_types.py " + " ".join(argv or __import__("sys").argv[1:]),
            "size": a.size, "labels": a.labels, "iters": a.iters, "repeats": a.repeats,
            "python": platform.python_version(), "numpy": np.__version__, "models": {}}
-    for name, maker in (("potts_grid", potts_model), ("stereo_truncated_linear", stereo_model)):
+    models = (("potts_grid", potts_model), ("stereo_truncated_linear", stereo_model),
+              ("denoise_truncated_quadratic", quadratic_model))
+    for name, maker in models:
         U, E, kind, w, T = maker(a.size, a.labels)
         rec = {"variables": len(U), "edges": len(E), "kind": kind, "weight": w, "truncation": T}
         for tag in ("compact", "dense"):
@@ -121,11 +140,15 @@ def main(argv=None) -> int:
             k: cpt[k] / den[k] for k in ("compiled_bytes", "pairwise_bytes", "trws_peak_traced_bytes",
                                          "trws_s_per_sweep", "icm_s_per_sweep")
         }
+        # TRW-S: same energy and bound; ICM: local energies summed in another order
+        # (bincount vs add.at) can break exact ties the other way, so its energy is reported
+        # as a relative difference
         rec["same_results"] = bool(
             np.isclose(cpt["trws_energy"], den["trws_energy"], rtol=1e-9)
             and np.isclose(cpt["trws_bound"], den["trws_bound"], rtol=1e-9)
-            and np.isclose(cpt["icm_energy"], den["icm_energy"], rtol=1e-9)
         )
+        rec["icm_energy_rel_diff"] = abs(cpt["icm_energy"] - den["icm_energy"]) / max(
+            abs(den["icm_energy"]), 1e-300)
         res["models"][name] = rec
         r = rec["ratios_compact_over_dense"]
         print(f"{name}: {len(U)} vars, {len(E)} edges, {a.labels} labels | compact/dense: "
@@ -133,7 +156,8 @@ def main(argv=None) -> int:
               f"{r['trws_peak_traced_bytes']:.3f}, TRW-S s/sweep {r['trws_s_per_sweep']:.3f} "
               f"({cpt['trws_s_per_sweep']:.3f} vs {den['trws_s_per_sweep']:.3f}), ICM s/sweep "
               f"{r['icm_s_per_sweep']:.3f} ({cpt['icm_s_per_sweep']:.4f} vs "
-              f"{den['icm_s_per_sweep']:.4f}); same results: {rec['same_results']}", flush=True)
+              f"{den['icm_s_per_sweep']:.4f}); TRW-S same energy and bound: {rec['same_results']}, ICM "
+              f"energy rel. diff {rec['icm_energy_rel_diff']:.1e}", flush=True)
     if a.out:
         with open(a.out, "w") as f:
             json.dump(res, f, indent=1)
