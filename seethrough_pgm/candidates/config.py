@@ -83,6 +83,12 @@ class CandidateConfig:
         ``()``: off (part of :meth:`high_recall`).
     azimuth_equal_height_m : float
         Template height difference (metres) below which a raised pair gets azimuth hypotheses.
+    lm_ftol : float or None
+        Levenberg-Marquardt stopping rule of every fit: a problem stops once a step lowers its
+        cost by less than this fraction, or once ``lm_lam_stop`` damping says its steps keep
+        failing; ``None``: every problem takes all ``init_iters`` / ``refine_iters``.
+    lm_lam_stop : float
+        The damping above which a problem whose step failed stops (with ``lm_ftol``).
     """
 
     alpha1: float = 1.0
@@ -116,6 +122,8 @@ class CandidateConfig:
     cap_rule: str = "coverage"
     azimuth_offsets_deg: tuple[float, ...] = ()
     azimuth_equal_height_m: float = 0.05
+    lm_ftol: float | None = 1e-6
+    lm_lam_stop: float = 1e4
 
     def __post_init__(self) -> None:
         for f in ("alpha1", "alpha2", "max_init_rms", "distinct_m", "distinct_deg", "merge_m", "merge_deg"):

@@ -44,59 +44,78 @@ class _Model:
         self.tc = torch.tensor(np.array(camera.t), dtype=dtype)
         self.Kc = torch.tensor(np.array(camera.K), dtype=dtype)
         self.W = float(camera.width)
+        # world point -> homogeneous pixel: K (R X + t)
+        self.M = self.Kc @ self.Rc
+        self.m0 = self.Kc @ self.tc
+        self._basis_t = self.basis.permute(1, 2, 0).contiguous()  # [K,3,k]
+        self._basis_flat = self.basis.reshape(self.k, -1)  # [k, K*3]
 
-    def keypoints(self, params, idx=None):
-        """Object-frame template keypoints ``[B,J,3]`` and basis ``[B,J,k,3]``."""
-        torch = self.torch
+    def gather(self, idx):
+        """Per-problem template rows of keypoints ``idx [B,J]``: ``(mean [B,J,3], basis [B,J,3,k])``
+        (what :meth:`project` would gather at every call)."""
+        return self.mean[idx], self._basis_t[idx]
+
+    def keypoints(self, params, idx=None, pre=None):
+        """Object-frame template keypoints ``[B,J,3]`` and basis ``[B|1,J,3,k]``."""
         p = params[:, 4:]
-        if idx is None:
-            mean = self.mean[None]  # [1,K,3]
-            basis = self.basis.permute(1, 0, 2)[None]  # [1,K,k,3]
-        else:
-            mean = self.mean[idx]  # [B,J,3]
-            basis = self.basis.permute(1, 0, 2)[idx]  # [B,J,k,3]
-        ko = mean + torch.einsum("bk,bjkc->bjc", p, basis.expand(p.shape[0], -1, -1, -1))
+        if idx is None and pre is None:
+            ko = self.mean[None] + (p @ self._basis_flat).reshape(len(p), -1, 3)
+            return ko, self._basis_t[None]
+        mean, basis = pre if pre is not None else self.gather(idx)
+        ko = mean + (basis @ p[:, None, :, None])[..., 0]
         return ko, basis
 
-    def project(self, params, idx=None, jac: bool = True):
-        """Pixels ``uv [B,J,2]``, camera depth ``[B,J]``, Jacobian ``[B,J,2,P]``, world points."""
-        torch = self.torch
-        B = params.shape[0]
+    def project(self, params, idx=None, jac: bool = True, pre=None):
+        """Pixels ``uv [B,J,2]``, camera depth ``[B,J]``, Jacobian ``[B,J,2,P]``, world points.
+
+        ``pre``: :meth:`gather` of ``idx``, computed once for many calls."""
+        uv, depth, ctx, Xw = self.project_ctx(params, idx, pre)
+        if not jac:
+            return uv, depth, None, Xw
+        return uv, depth, self.chain(ctx["duv"], ctx), Xw
+
+    def project_ctx(self, params, idx=None, pre=None):
+        """:meth:`project` with, in place of the Jacobian, what :meth:`chain` needs."""
         x, z, th, s = params[:, 0], params[:, 1], params[:, 2], params[:, 3]
-        ko, basis = self.keypoints(params, idx)
+        ko, basis = self.keypoints(params, idx, pre)
         c, sn = torch.cos(th)[:, None], torch.sin(th)[:, None]
         so = s[:, None]
         k0, k1, k2 = ko[..., 0], ko[..., 1], ko[..., 2]
         rk0 = c * k0 + sn * k2  # R k
         rk2 = -sn * k0 + c * k2
         Xw = torch.stack([so * rk0 + x[:, None], so * k1, so * rk2 + z[:, None]], -1)
-        Xc = Xw @ self.Rc.T + self.tc
-        uvw = Xc @ self.Kc.T
+        uvw = Xw @ self.M.T + self.m0
         depth = uvw[..., 2]
         safe = torch.where(depth > 1e-6, depth, torch.ones_like(depth))
         uv = uvw[..., :2] / safe[..., None]
-        if not jac:
-            return uv, depth, None, Xw
-        # d uv / d Xc = (K[:2] - uv K[2]) / w ; then @ Rc
-        Kr = self.Kc[:2][None, None] - uv[..., None] * self.Kc[2][None, None, None]  # [B,J,2,3]
-        duv_dXw = (Kr / safe[..., None, None]) @ self.Rc  # [B,J,2,3]
-        J_ = params.shape[1]
-        dX = torch.zeros(B, ko.shape[1], 3, self.P, dtype=self.dtype)
-        dX[..., 0, 0] = 1.0
-        dX[..., 2, 1] = 1.0
-        dX[..., 0, 2] = so * (-sn * k0 + c * k2)
-        dX[..., 2, 2] = so * (-c * k0 - sn * k2)
-        dX[..., 0, 3] = rk0
-        dX[..., 1, 3] = k1
-        dX[..., 2, 3] = rk2
-        if self.k:
-            b0, b1, b2 = basis[..., 0], basis[..., 1], basis[..., 2]  # [B,J,k]
-            cc, ss, s3 = c[..., None], sn[..., None], so[..., None]
-            dX[..., 0, 4:] = s3 * (cc * b0 + ss * b2)
-            dX[..., 1, 4:] = s3 * b1.expand(B, -1, -1)
-            dX[..., 2, 4:] = s3 * (-ss * b0 + cc * b2)
-        del J_
-        return uv, depth, duv_dXw @ dX, Xw
+        # d uv / d Xw = (M[:2] - uv M[2]) / w
+        duv = (self.M[:2] - uv[..., None] * self.M[2]) / safe[..., None, None]  # [B,J,2,3]
+        ctx = {"duv": duv, "c": c, "sn": sn, "so": so, "rk0": rk0, "rk2": rk2, "k1": k1, "basis": basis}
+        return uv, depth, ctx, Xw
+
+    def chain(self, D, ctx):
+        """``D [B,J,R,3]`` (derivatives of ``R`` residuals per keypoint by its world point) to
+        ``[B,J,R,P]`` (by the parameters)."""
+        D0, D1, D2 = D[..., 0], D[..., 1], D[..., 2]  # [B,J,R]
+        c, sn, so = ctx["c"][..., None], ctx["sn"][..., None], ctx["so"][..., None]  # [B,1,1]
+        rk0, rk2, k1 = ctx["rk0"][..., None], ctx["rk2"][..., None], ctx["k1"][..., None]  # [B,J,1]
+        cols = [D0, D2, so * (D0 * rk2 - D2 * rk0), D0 * rk0 + D1 * k1 + D2 * rk2]
+        J = torch.stack(cols, -1)
+        if not self.k:
+            return J
+        # shape: s (R_y b)^T D per basis vector
+        E = torch.stack([D0 * c - D2 * sn, D1, D0 * sn + D2 * c], -1)  # [B,J,R,3]
+        Jp = so[..., None] * (E @ ctx["basis"])  # [B,J,R,k]
+        return torch.cat([J, Jp], -1)
+
+    def reg_weights(self, alpha1: float, alpha2: float):
+        """``(w [P], c [P])``: the regulariser's residuals are ``w (params - c)``."""
+        w = torch.zeros(self.P, dtype=self.dtype)
+        w[3] = math.sqrt(alpha1)
+        w[4:] = math.sqrt(alpha2)
+        c = torch.zeros(self.P, dtype=self.dtype)
+        c[3] = 1.0
+        return w, c
 
     def reg(self, params, alpha1: float, alpha2: float, jac: bool = True):
         """Regulariser residuals ``[B, 1 + k]`` and their Jacobian ``[B, 1 + k, P]`` (``None``
@@ -130,51 +149,104 @@ class _threads:
             torch.set_num_threads(self.old)
 
 
-def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None):
-    """Batched Levenberg-Marquardt: ``fun(params, jac=True) -> (r [B,R], J [B,R,P], valid [B])``.
+def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None, *, reg=None, free=None,
+        ftol: float | None = None, lam_stop: float = math.inf):
+    """Batched Levenberg-Marquardt: ``fun(params, rows, jac) -> (r [b,R], J [b,R,P], valid [b])``.
 
-    Marquardt damping ``J^T J + lam diag(J^T J)`` per problem; a step is taken only where the
-    cost decreases, otherwise ``lam`` grows. ``max_step [P]`` (optional) bounds each
-    parameter's step (the whole step is scaled down): on nearly flat maps a Gauss-Newton step
-    is huge and can jump to another object's keypoints. ``bounds = (lo [B,P], hi [B,P])``
-    (optional) keeps every iterate inside a box (projected steps). Returns
-    ``(params, cost, valid)``. ``fun`` is asked for no Jacobian (``jac=False``, ``J`` may be
-    ``None``) where none is needed: the last iterate's.
+    Minimises ``|r|^2 + |w (params - c)|^2`` (``reg = (w [P], c [P])``, optional: a diagonal
+    regulariser, handled in closed form). Marquardt damping ``J^T J + lam diag(J^T J)`` per
+    problem; a step is taken only where the cost decreases, otherwise ``lam`` grows.
+    ``max_step [P]`` (optional) bounds each parameter's step (the whole step is scaled down):
+    on nearly flat maps a Gauss-Newton step is huge and can jump to another object's keypoints.
+    ``bounds = (lo [B,P], hi [B,P])`` (optional) keeps every iterate inside a box (projected
+    steps). ``free [B,P]`` (optional, 0 or 1) multiplies the Jacobian's columns: a 0 keeps a
+    parameter at its start. Returns ``(params, cost, valid)``.
+
+    ``fun`` evaluates the problems ``rows`` (indices into the batch; ``None``: all of them) at
+    ``params [b, P]``, without the Jacobian (``J`` may be ``None``) where ``jac`` is false: the
+    last iterate needs none. With ``ftol`` a problem stops (its iterate is final) once a step
+    lowers its cost by at most ``ftol`` times the cost, or once a failed step takes ``lam``
+    past ``lam_stop``; the others go on, so a batch costs what its slowest problems need.
+    ``ftol=None``: every problem takes ``iters`` iterations.
     """
-    r, J, valid = fun(params)
-    cost = torch.where(valid, (r * r).sum(-1), torch.full_like(r[:, 0], math.inf))
+    B, P = params.shape
+    if reg is not None:
+        w, c0 = reg
+    fr = free
+
+    def total(r, p):
+        cst = (r * r).sum(-1)
+        if reg is not None:
+            rr = w * (p - c0)
+            cst = cst + (rr * rr).sum(-1)
+        return cst
+
+    r, J, valid = fun(params, None, True)
+    if fr is not None:
+        J = J * fr[:, None, :]
+    cost = torch.where(valid, total(r, params), torch.full_like(r[:, 0], math.inf))
     lam = torch.full_like(cost, lam0)
-    P = params.shape[1]
     eps = torch.full((P,), 1e-6, dtype=params.dtype)
+    rows = None  # the active problems (None: all)
+    out_p, out_c, out_v = params.clone(), cost.clone(), valid.clone()
+    lo_b = hi_b = None
+    if bounds is not None:
+        lo_b, hi_b = bounds
     for it in range(iters):
         Jt = J.transpose(1, 2)
         JtJ = Jt @ J
         g = (Jt @ r[..., None])[..., 0]
+        if reg is not None:
+            wf = w if fr is None else w * fr
+            g = g + wf * (wf * (params - c0))
+            d = torch.diagonal(JtJ, dim1=1, dim2=2)
+            d.add_(wf * wf)
         # J^T J + lam (diag(J^T J) + 1e-6 I), the damping added on the diagonal only
-        A = JtJ.clone()
+        A = JtJ
         d = torch.diagonal(A, dim1=1, dim2=2)
-        d.copy_(d + lam[:, None] * (d + eps))
+        d.add_(lam[:, None] * (d + eps))
         step, info = torch.linalg.solve_ex(A, -g)
         ok = (info == 0) & torch.isfinite(step).all(-1)
         if max_step is not None:
             ratio = (step.abs() / max_step).amax(-1)
             step = step / torch.clamp(ratio, min=1.0)[:, None]
         newp = params + torch.where(ok[:, None], step, torch.zeros_like(step))
-        if bounds is not None:
-            newp = torch.minimum(torch.maximum(newp, bounds[0]), bounds[1])
+        if lo_b is not None:
+            newp = torch.minimum(torch.maximum(newp, lo_b), hi_b)
         last = it == iters - 1
-        r2, J2, v2 = fun(newp, jac=not last)
-        c2 = torch.where(v2, (r2 * r2).sum(-1), torch.full_like(cost, math.inf))
+        r2, J2, v2 = fun(newp, rows, not last)
+        c2 = torch.where(v2, total(r2, newp), torch.full_like(cost, math.inf))
         better = ok & (c2 < cost)
+        if ftol is not None:
+            # (a first finite cost is no convergence)
+            done = (better & torch.isfinite(cost) & (cost - c2 <= ftol * cost)) | (~better & (lam * 4.0 > lam_stop))
         params = torch.where(better[:, None], newp, params)
         valid = torch.where(better, v2, valid)
         cost = torch.where(better, c2, cost)
         if last:
             break
+        if fr is not None:
+            J2 = J2 * fr[:, None, :]
         r = torch.where(better[:, None], r2, r)
         J = torch.where(better[:, None, None], J2, J)
         lam = torch.where(better, lam * 0.3, lam * 4.0).clamp(1e-7, 1e7)
-    return params, cost, valid
+        if ftol is not None and bool(done.any()):
+            fin = torch.nonzero(done)[:, 0]
+            at = fin if rows is None else rows[fin]
+            out_p[at], out_c[at], out_v[at] = params[fin], cost[fin], valid[fin]
+            keep = torch.nonzero(~done)[:, 0]
+            if len(keep) == 0:
+                return out_p, out_c, out_v
+            rows = keep if rows is None else rows[keep]
+            params, cost, valid, lam, r, J = params[keep], cost[keep], valid[keep], lam[keep], r[keep], J[keep]
+            if fr is not None:
+                fr = free[rows]
+            if lo_b is not None:
+                lo_b, hi_b = bounds[0][rows], bounds[1][rows]
+    if rows is None:
+        return params, cost, valid
+    out_p[rows], out_c[rows], out_v[rows] = params, cost, valid
+    return out_p, out_c, out_v
 
 
 def _bilinear(maps, scale, offset, uv, ch, grad: bool = True):
@@ -269,26 +341,27 @@ def solve_pairs(
     free_t = _free_mask(len(p0), model.P, lock) if lock is not None else None
     W = model.W
     a1, a2 = config.alpha1, config.alpha2
+    regw = model.reg_weights(a1, a2)
     out_p, out_c = [], []
     for lo in range(0, len(p0), config.chunk):
         sl = slice(lo, lo + config.chunk)
-        qq, ii = q_t[sl], idx_t[sl]
+        qq = q_t[sl]
+        pre = model.gather(idx_t[sl])
         fr = free_t[sl] if free_t is not None else None
 
-        def fun(params, jac=True, qq=qq, ii=ii, fr=fr):
-            uv, depth, J, _ = model.project(params, ii, jac=jac)
+        def fun(params, rows=None, jac=True, qq=qq, pre=pre):
+            if rows is not None:
+                qq, pre = qq[rows], (pre[0][rows], pre[1][rows])
+            uv, depth, J, _ = model.project(params, None, jac=jac, pre=pre)
             r = ((uv - qq) / W).reshape(len(params), 4)
-            rr, Jg = model.reg(params, a1, a2, jac=jac)
             valid = (depth > 1e-3).all(-1)
             if not jac:
-                return torch.cat([r, rr], 1), None, valid
-            Jr = (J / W).reshape(len(params), 4, model.P)
-            Jall = torch.cat([Jr, Jg], 1)
-            # a free parameter's multiplier is 1 (exact): only locked problems need it
-            return torch.cat([r, rr], 1), (Jall * fr[:, None, :] if fr is not None else Jall), valid
+                return r, None, valid
+            return r, (J / W).reshape(len(params), 4, model.P), valid
 
         with _threads(config.threads):
-            p_opt, cost, valid = _lm(fun, p0[sl], config.init_iters)
+            p_opt, cost, valid = _lm(fun, p0[sl], config.init_iters, reg=regw, free=fr,
+                                     ftol=config.lm_ftol, lam_stop=config.lm_lam_stop)
         out_p.append(p_opt)
         out_c.append(torch.where(valid, cost, torch.full_like(cost, math.inf)))
     if not out_p:

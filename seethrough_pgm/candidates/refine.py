@@ -177,32 +177,36 @@ def refine_candidates(
     lk[:, 3], lk[:, 2] = locks[:, 0], locks[:, 1]  # scale, azimuth
     free_all = _free_mask(n, model.P, lk)
 
-    def make_fun(maps, fr=None):
-        def fun(params, jac=True):
-            uv, depth, J, _ = model.project(params, None, jac=jac)
+    regw = model.reg_weights(a1, a2)
+
+    def make_fun(maps):
+        def fun(params, rows=None, jac=True):
+            uv, depth, ctx, _ = model.project_ctx(params)
             val, g = _bilinear(maps, sc, of, uv, ch, grad=jac)
             front = depth > 1e-6
             val = torch.where(front, val, torch.zeros_like(val))
-            r = 1.0 - val
-            rr, Jg = model.reg(params, a1, a2, jac=jac)
-            parts_r, parts_J = [r, rr], []
+            parts_r, parts_J = [1.0 - val], []
             if jac:
                 g = torch.where(front[..., None], g, torch.zeros_like(g))
-                Jm = -(g[..., None, :] @ J)[..., 0, :]  # [B,K,P]
-                parts_J = [Jm, Jg]
+                duv = ctx["duv"]  # [B,K,2,3]
+                D = -(g[..., 0, None] * duv[..., 0, :] + g[..., 1, None] * duv[..., 1, :])  # [B,K,3]
+                parts_J.append(model.chain(D[:, :, None, :], ctx)[:, :, 0, :])  # [B,K,P]
             if pr is not None:
                 r3, J3 = prior_terms(params)
                 parts_r.append(r3)
                 parts_J.append(J3)
             valid = torch.isfinite(params).all(-1) & (params[:, 3] > 0)
+            r = torch.cat(parts_r, 1) if len(parts_r) > 1 else parts_r[0]
             if not jac:
-                return torch.cat(parts_r, 1), None, valid
-            Jall = torch.cat(parts_J, 1)
-            if fr is not None:
-                Jall = Jall * fr[:, None, :]
-            return torch.cat(parts_r, 1), Jall, valid
+                return r, None, valid
+            return r, (torch.cat(parts_J, 1) if len(parts_J) > 1 else parts_J[0]), valid
 
         return fun
+
+    def loss(params):
+        r, _, valid = make_fun(maps0)(params, None, False)
+        rr = regw[0] * (params - regw[1])
+        return torch.where(valid, (r * r).sum(-1) + (rr * rr).sum(-1), torch.full_like(r[:, 0], math.inf)).numpy()
 
     params = np.concatenate(
         [candidates.poses, candidates.p[:, : obj.n_shape]], 1
@@ -226,18 +230,17 @@ def refine_candidates(
             if not lk[lo : lo + config.chunk].any():
                 fr = None  # every multiplier is 1 (exact)
             for m in levels:
-                p, _, _ = _lm(make_fun(m, fr), p, config.refine_iters, max_step=max_step, bounds=bounds)
+                p, _, _ = _lm(make_fun(m), p, config.refine_iters, max_step=max_step, bounds=bounds,
+                              reg=regw, free=fr, ftol=config.lm_ftol, lam_stop=config.lm_lam_stop)
         outs.append(p)
     p = torch.cat(outs)
-    r, _, valid = make_fun(maps0)(p, jac=False)
-    L = torch.where(valid, (r * r).sum(-1), torch.full_like(r[:, 0], math.inf)).numpy()
+    L = loss(p)
     P_ = p.numpy()
     L_init, source = candidates.L_init, candidates.source
     if filter and config.keep_unrefined:
         # the unrefined pair fits compete too: in crowded images the refinement of a chair seen
         # by few keypoints can walk onto a neighbour's peaks, losing its only good hypothesis
-        r0, _, v0 = make_fun(maps0)(p_all, jac=False)
-        L0 = torch.where(v0, (r0 * r0).sum(-1), torch.full_like(r0[:, 0], math.inf)).numpy()
+        L0 = loss(p_all)
         P_ = np.concatenate([P_, params])
         L = np.concatenate([L, L0])
         L_init = np.concatenate([L_init, L_init])
