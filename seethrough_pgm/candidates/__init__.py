@@ -12,10 +12,10 @@ Stage (ii): lift detected 2D keypoints to 3D template candidates.
    max-mixture term of the pair prior against fixed, already selected objects.
 
 Every pair and start is solved together: one batched Levenberg-Marquardt in torch with an
-analytic Jacobian of the projection (and of the bilinear map sampling), float64
-(:mod:`~seethrough_pgm.candidates.fit`). Hyper-parameters: :class:`CandidateConfig`
-(:mod:`~seethrough_pgm.candidates.config`). The one record: :class:`Candidates`
-(:mod:`~seethrough_pgm.candidates.record`).
+analytic Jacobian of the projection (and of the bilinear map sampling), float64, each problem
+stopping once converged (``CandidateConfig.lm_ftol``; :mod:`~seethrough_pgm.candidates.fit`).
+Hyper-parameters: :class:`CandidateConfig` (:mod:`~seethrough_pgm.candidates.config`). The one
+record: :class:`Candidates` (:mod:`~seethrough_pgm.candidates.record`).
 """
 
 from __future__ import annotations

@@ -1,8 +1,11 @@
 """The fitting kernel: batched Levenberg-Marquardt in torch with analytic Jacobians.
 
 Every pair and start (stage 1) and every candidate (stage 2) is solved together: the template
-keypoints' projection with its Jacobian (:class:`_Model`), bilinear sampling of the maps with
-its gradient (:func:`_bilinear`), float64 throughout. :func:`solve_pairs` is stage 1's batched
+keypoints' projection with its Jacobian (:class:`_Model`: derivatives by the world points,
+chained to the parameters in closed form), bilinear sampling of the maps with its gradient
+(:func:`_bilinear`), the regulariser's diagonal in closed form, float64 throughout. A problem
+stops once its steps stop paying (``CandidateConfig.lm_ftol``), so a batch costs what its
+slowest problems need (:func:`_lm`). :func:`solve_pairs` is stage 1's batched
 ``L_init`` solve, :func:`reference_pair_fit` the slow scipy reference.
 """
 
@@ -69,13 +72,14 @@ class _Model:
         """Pixels ``uv [B,J,2]``, camera depth ``[B,J]``, Jacobian ``[B,J,2,P]``, world points.
 
         ``pre``: :meth:`gather` of ``idx``, computed once for many calls."""
-        uv, depth, ctx, Xw = self.project_ctx(params, idx, pre)
+        uv, depth, ctx, Xw = self.project_ctx(params, idx, pre, jac)
         if not jac:
             return uv, depth, None, Xw
         return uv, depth, self.chain(ctx["duv"], ctx), Xw
 
-    def project_ctx(self, params, idx=None, pre=None):
-        """:meth:`project` with, in place of the Jacobian, what :meth:`chain` needs."""
+    def project_ctx(self, params, idx=None, pre=None, jac: bool = True):
+        """:meth:`project` with, in place of the Jacobian, what :meth:`chain` needs (``None``
+        without ``jac``)."""
         x, z, th, s = params[:, 0], params[:, 1], params[:, 2], params[:, 3]
         ko, basis = self.keypoints(params, idx, pre)
         c, sn = torch.cos(th)[:, None], torch.sin(th)[:, None]
@@ -88,6 +92,8 @@ class _Model:
         depth = uvw[..., 2]
         safe = torch.where(depth > 1e-6, depth, torch.ones_like(depth))
         uv = uvw[..., :2] / safe[..., None]
+        if not jac:
+            return uv, depth, None, Xw
         # d uv / d Xw = (M[:2] - uv M[2]) / w
         duv = (self.M[:2] - uv[..., None] * self.M[2]) / safe[..., None, None]  # [B,J,2,3]
         ctx = {"duv": duv, "c": c, "sn": sn, "so": so, "rk0": rk0, "rk2": rk2, "k1": k1, "basis": basis}
@@ -116,20 +122,6 @@ class _Model:
         c = torch.zeros(self.P, dtype=self.dtype)
         c[3] = 1.0
         return w, c
-
-    def reg(self, params, alpha1: float, alpha2: float, jac: bool = True):
-        """Regulariser residuals ``[B, 1 + k]`` and their Jacobian ``[B, 1 + k, P]`` (``None``
-        without ``jac``)."""
-        torch = self.torch
-        B = params.shape[0]
-        r = torch.cat([math.sqrt(alpha1) * (params[:, 3:4] - 1.0), math.sqrt(alpha2) * params[:, 4:]], 1)
-        if not jac:
-            return r, None
-        J = torch.zeros(B, 1 + self.k, self.P, dtype=self.dtype)
-        J[:, 0, 3] = math.sqrt(alpha1)
-        if self.k:
-            J[:, 1:, 4:] = math.sqrt(alpha2) * torch.eye(self.k, dtype=self.dtype)
-        return r, J
 
 
 class _threads:
@@ -169,7 +161,7 @@ def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None,
     past ``lam_stop``; the others go on, so a batch costs what its slowest problems need.
     ``ftol=None``: every problem takes ``iters`` iterations.
     """
-    B, P = params.shape
+    P = params.shape[1]
     if reg is not None:
         w, c0 = reg
     fr = free
@@ -349,9 +341,14 @@ def solve_pairs(
         pre = model.gather(idx_t[sl])
         fr = free_t[sl] if free_t is not None else None
 
-        def fun(params, rows=None, jac=True, qq=qq, pre=pre):
+        cache: dict = {}
+
+        def fun(params, rows=None, jac=True, qq=qq, pre=pre, cache=cache):
             if rows is not None:
-                qq, pre = qq[rows], (pre[0][rows], pre[1][rows])
+                # the active rows change only when some problems stop: gather once per change
+                if cache.get("rows") is not rows:
+                    cache.update(rows=rows, qq=qq[rows], pre=(pre[0][rows], pre[1][rows]))
+                qq, pre = cache["qq"], cache["pre"]
             uv, depth, J, _ = model.project(params, None, jac=jac, pre=pre)
             r = ((uv - qq) / W).reshape(len(params), 4)
             valid = (depth > 1e-3).all(-1)

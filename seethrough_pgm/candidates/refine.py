@@ -181,7 +181,7 @@ def refine_candidates(
 
     def make_fun(maps):
         def fun(params, rows=None, jac=True):
-            uv, depth, ctx, _ = model.project_ctx(params)
+            uv, depth, ctx, _ = model.project_ctx(params, jac=jac)
             val, g = _bilinear(maps, sc, of, uv, ch, grad=jac)
             front = depth > 1e-6
             val = torch.where(front, val, torch.zeros_like(val))
