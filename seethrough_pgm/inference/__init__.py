@@ -2,7 +2,8 @@
 
 Modules: :mod:`~seethrough_pgm.inference.config` (:class:`InferenceConfig`, also at its old
 path ``seethrough_pgm.config``), :mod:`~seethrough_pgm.inference.graph` (one round's factor
-graph, :func:`build_graph`) and :mod:`~seethrough_pgm.inference.rounds` (:func:`infer`).
+graph, :func:`build_graph`), :mod:`~seethrough_pgm.inference.rounds` (:func:`infer`) and
+:mod:`~seethrough_pgm.inference.occlusion` (occlusion-aware evidence, opt-in).
 
 Each candidate (one fitted template placement) is a binary variable ``gamma_i`` of a
 :class:`factors.FactorGraph`; the energy minimised is the paper's
@@ -44,6 +45,17 @@ their influence on a candidate i is the extra unary
 neighbours of selected objects into rewards)
 (no pairwise factors to them as well, which would count them twice); the new candidates keep
 their pairwise factors among themselves. Stop when a round selects nothing new.
+
+Occlusion-aware evidence (opt-in, ``occlusion_aware``; :mod:`~seethrough_pgm.inference.occlusion`).
+In rounds after the first, a candidate keypoint hidden from the camera by a fixed object's 3D
+box (the box wholly between the camera and the keypoint) leaves both norms of its unary ratio,
+unless fewer than ``occlusion_min_visible`` counted keypoints would remain (then all count, as
+before); with ``occlusion_claim_sigmas`` > 0 a keypoint within that many sigma of the same
+keypoint of a nearer fixed object of its class counts with no evidence (the response is that
+object's). ``occlusion_pairs`` adds the within-round version as pairwise factors (the change of
+the hidden candidate's unary when both are selected). All off by default: on the simulated maps
+none beat the paper's unary overall without costing the low-occlusion bin
+(``docs/inference.md``, "Occlusion-aware evidence").
 
 Ablations: ``pairwise=False`` drops every use of the prior (pairwise factors, context unaries,
 prior refit); ``iterations=1`` stops after round 1.

@@ -138,6 +138,25 @@ class InferenceConfig:
     exclusion_cross_class : bool
         Also exclude overlapping candidates of different classes (off by default: a chair
         pushed in under a table overlaps the table's box).
+    occlusion_aware : bool
+        Occlusion-aware evidence (:mod:`seethrough_pgm.inference.occlusion`): in rounds after
+        the first, a candidate's unary ratio counts only the keypoints that the objects fixed
+        in earlier rounds (their 3D boxes, any class) do not hide from the camera. Off by
+        default (the paper's unary).
+    occlusion_min_visible : int
+        With ``occlusion_aware`` or ``occlusion_pairs``: a candidate left with fewer counted
+        keypoints (not hidden, inside the image) is scored over all of them as before (a hidden
+        candidate is not free).
+    occlusion_claim_sigmas : float
+        With ``occlusion_aware``: a candidate keypoint within this many ``sigma`` (image pixels)
+        of the same keypoint of a fixed object nearer the camera is that object's response, not
+        the candidate's (:func:`seethrough_pgm.inference.occlusion.claimed_keypoints`): it is
+        counted with no evidence. 0: off.
+    occlusion_pairs : bool
+        Occlusion within a round: a pairwise term between two candidates, one hiding keypoints
+        of the other, that changes the hidden one's unary to its ratio over the keypoints left
+        visible when both are selected (:func:`seethrough_pgm.inference.occlusion.pair_terms`).
+        Off by default.
     pairwise : bool
         Use the scene prior (pairwise factors, context unaries, max-mixture refit). False is
         the paper's ablation (a).
@@ -183,6 +202,10 @@ class InferenceConfig:
     sigma: float | None = None
     exclusion_overlap: float = 0.0
     exclusion_cross_class: bool = False
+    occlusion_aware: bool = False
+    occlusion_min_visible: int = 3
+    occlusion_claim_sigmas: float = 0.0
+    occlusion_pairs: bool = False
     pairwise: bool = True
     iterations: int = 3
     refit: bool = True
@@ -195,7 +218,8 @@ class InferenceConfig:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if f.name in ("pairwise", "exclusion_cross_class", "refit"):
+            if f.name in ("pairwise", "exclusion_cross_class", "refit", "occlusion_aware",
+                          "occlusion_pairs"):
                 if not isinstance(v, bool):
                     raise ValueError(f"config field {f.name!r} must be a bool, got {v!r}")
                 continue
@@ -217,7 +241,7 @@ class InferenceConfig:
                 continue
             if v is None and f.name in ("tau_m", "nms_radius", "tau_u", "sigma"):
                 continue
-            if f.name in ("iterations", "max_candidates", "seed"):
+            if f.name in ("iterations", "max_candidates", "seed", "occlusion_min_visible"):
                 if isinstance(v, bool) or not isinstance(v, int):
                     raise ValueError(f"config field {f.name!r} must be an int, got {v!r}")
                 if f.name != "seed" and v < 1:
@@ -229,6 +253,8 @@ class InferenceConfig:
             v = getattr(self, name)
             if not 0.0 < v < 0.5:
                 raise ValueError(f"config field {name!r} must lie in (0, 0.5), got {v!r}")
+        if self.occlusion_claim_sigmas < 0:
+            raise ValueError(f"config field 'occlusion_claim_sigmas' must be >= 0, got {self.occlusion_claim_sigmas!r}")
         for name in ("delta_r", "beta", "pair_neutral"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"config field {name!r} must be > 0, got {getattr(self, name)!r}")

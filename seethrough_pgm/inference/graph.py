@@ -23,7 +23,7 @@ from seethrough_pgm.keypoints import keypoint_maps
 from seethrough_pgm.world.boxes import overlap_fraction
 
 __all__ = ["GraphInfo", "PairDensity", "build_graph", "clip_unit", "neg_logit", "pair_energies",
-           "unary_ratios"]
+           "unary_ratios", "unary_terms"]
 
 
 def clip_unit(x: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -49,36 +49,25 @@ class PairDensity(Protocol):
 
 
 # ------------------------------------------------------------------------------ unaries
-def unary_ratios(uv: np.ndarray, heatmaps, sigma: float) -> np.ndarray:
-    """``|n (.) m|_F / |n (.) n|_F`` per candidate, on windows around its keypoints.
-
-    Parameters
-    ----------
-    uv : array [N, C, 2]
-        Projected keypoints in image pixels, channel c of candidate i read from map c (NaN:
-        absent, e.g. behind the camera).
-    heatmaps : seethrough_pgm.keypoints.Heatmaps
-        The detector's maps of this class, C channels in the same order.
-    sigma : float
-        Gaussian width of the candidate's own maps, in image pixels.
-
-    Returns
-    -------
-    array [N]; 0 where no keypoint of the candidate falls on the map (then ``|n|`` is 0).
-    """
+def _windows(uv: np.ndarray, heatmaps, sigma: float, mask: np.ndarray | None = None):
+    """The candidate's own maps ``n`` and the detector's ``m`` on each keypoint's window,
+    ``[N, C, P, P]`` each (0 outside the map and at absent or masked keypoints)."""
     uv = np.asarray(uv, float)
     maps = heatmaps.maps
     C, h, w = maps.shape
     if uv.ndim != 3 or uv.shape[1:] != (C, 2):
         raise ValueError(f"uv must have shape [N, {C}, 2], got {uv.shape}")
     N = len(uv)
-    if N == 0:
-        return np.zeros(0)
     q = heatmaps.to_map(uv)  # [N, C, 2]
     s_map = heatmaps.sigma_to_map(sigma)
     r = int(math.ceil(3.0 * s_map))
     P = 2 * r + 1
     bad = ~np.isfinite(q).all(-1)
+    if mask is not None:
+        mask = np.asarray(mask, bool)
+        if mask.shape != (N, C):
+            raise ValueError(f"mask must have shape [{N}, {C}], got {mask.shape}")
+        bad = bad | ~mask
     q = np.where(bad[..., None], -1e6, q)
     # window origin (integer) so the point sits near the window's centre
     o = np.round(q).astype(np.int64) - r  # [N, C, 2]
@@ -94,6 +83,48 @@ def unary_ratios(uv: np.ndarray, heatmaps, sigma: float) -> np.ndarray:
     inside = (iny[..., :, None] & inx[..., None, :]) & ~bad[..., None, None]
     n = np.where(inside, n, 0.0).astype(np.float64)
     m = np.where(inside, m, 0.0).astype(np.float64)
+    return n, m
+
+
+def unary_terms(uv: np.ndarray, heatmaps, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-keypoint parts of the unary ratio: ``(|n (.) m|^2, |n (.) n|^2)`` on each keypoint's
+    window, ``[N, C]`` each, so that the ratio over any set S of keypoints is
+    ``sqrt(sum_S a / sum_S b)`` (what the occlusion-aware pair terms use)."""
+    uv = np.asarray(uv, float)
+    if len(uv) == 0:
+        C = heatmaps.maps.shape[0]
+        return np.zeros((0, C)), np.zeros((0, C))
+    n, m = _windows(uv, heatmaps, sigma)
+    return np.sum((n * m) ** 2, axis=(2, 3)), np.sum(n ** 4, axis=(2, 3))
+
+
+def unary_ratios(uv: np.ndarray, heatmaps, sigma: float, mask: np.ndarray | None = None) -> np.ndarray:
+    """``|n (.) m|_F / |n (.) n|_F`` per candidate, on windows around its keypoints.
+
+    Parameters
+    ----------
+    uv : array [N, C, 2]
+        Projected keypoints in image pixels, channel c of candidate i read from map c (NaN:
+        absent, e.g. behind the camera).
+    heatmaps : seethrough_pgm.keypoints.Heatmaps
+        The detector's maps of this class, C channels in the same order.
+    sigma : float
+        Gaussian width of the candidate's own maps, in image pixels.
+    mask : bool array [N, C], optional
+        Keypoints to count (both norms): False drops a keypoint's window, as for a keypoint
+        hidden by an object in front (:mod:`seethrough_pgm.inference.occlusion`). None: all.
+
+    Returns
+    -------
+    array [N]; 0 where no counted keypoint of the candidate falls on the map (then ``|n|`` is 0).
+    """
+    uv = np.asarray(uv, float)
+    C = heatmaps.maps.shape[0]
+    if uv.ndim != 3 or uv.shape[1:] != (C, 2):
+        raise ValueError(f"uv must have shape [N, {C}, 2], got {uv.shape}")
+    if len(uv) == 0:
+        return np.zeros(0)
+    n, m = _windows(uv, heatmaps, sigma, mask)
     num = np.sqrt(np.sum((n * m) ** 2, axis=(1, 2, 3)))
     den = np.sqrt(np.sum(n ** 4, axis=(1, 2, 3)))
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -17,7 +17,20 @@ import numpy as np
 import solvers
 from seethrough_pgm.candidates.record import Candidates
 from seethrough_pgm.inference.config import InferenceConfig
-from seethrough_pgm.inference.graph import _name, build_graph, clip_unit, neg_logit, unary_ratios
+from seethrough_pgm.inference.graph import (
+    _name,
+    build_graph,
+    clip_unit,
+    neg_logit,
+    unary_ratios,
+    unary_terms,
+)
+from seethrough_pgm.inference.occlusion import (
+    claimed_keypoints,
+    masked_ratio,
+    pair_terms,
+    visible_mask,
+)
 from seethrough_pgm.world.boxes import overlap_fraction
 
 __all__ = ["InferenceResult", "RefitFn", "RoundGraph", "infer"]
@@ -105,13 +118,34 @@ def _drop_overlapping(remaining: dict, fixed: Sequence[Candidates], config,
 RefitFn = Callable[[Candidates, Sequence[Candidates]], Candidates]
 
 
-def _unaries(block: Candidates, heatmaps, camera, sigma: float, config):
+def _unaries(block: Candidates, heatmaps, camera, sigma: float, config, occluders=None,
+             fixed_same=None):
+    """Unary energies, clipped ratios, clipping count, hidden-keypoint count, projected
+    keypoints, counted-keypoint mask (None: all) and evidence mask (None: all; False: claimed
+    by a fixed object) of a block; ``occluders`` ``[F, 7]``: boxes in front (occlusion-aware
+    evidence), None: none; ``fixed_same``: the fixed objects of the block's class."""
     uv = camera.project(block.keypoints_3d)  # [n, K, 2]
-    x = unary_ratios(uv, heatmaps, sigma)
+    mask, evidence, n_hidden = None, None, 0
+    if occluders is not None and len(occluders) and len(block):
+        claimed = None
+        if config.occlusion_claim_sigmas > 0 and fixed_same is not None and len(fixed_same):
+            claimed = claimed_keypoints(uv, camera.depth(block.keypoints_3d),
+                                        camera.project(fixed_same.keypoints_3d),
+                                        camera.depth(fixed_same.keypoints_3d),
+                                        config.occlusion_claim_sigmas * sigma)
+            evidence = ~claimed
+        mask, hidden = visible_mask(block.keypoints_3d, uv, camera, occluders,
+                                    config.occlusion_min_visible, claimed)
+        n_hidden = int(hidden.sum())
+    if evidence is None:
+        x = unary_ratios(uv, heatmaps, sigma, mask)
+    else:
+        a, b = unary_terms(uv, heatmaps, sigma)
+        x = masked_ratio(a * evidence, b, mask)
     xc, clipped = clip_unit(x, config.eps_unary)
     # xc is clipped already: neg_logit's own clip (the same eps) changes nothing
     U = config.w_unary * neg_logit(xc, config.eps_unary) + config.unary_bias
-    return U, xc, int(clipped.sum())
+    return U, xc, int(clipped.sum()), n_hidden, uv, mask, evidence
 
 
 def _stop_reason(res) -> str | None:
@@ -193,15 +227,33 @@ def infer(
                 _drop_overlapping(remaining, fixed, config, ids)
         t_refit = time.perf_counter() - t0
         blocks = [remaining[c] for c in classes]
-        un, ra, ncl = [], [], 0
+        occluders = None
+        if config.occlusion_aware and it > 1 and fixed:
+            occluders = np.concatenate([f.boxes for f in fixed if len(f)] or [np.zeros((0, 7))])
+        un, ra, ncl, nhid, uvs, masks, evs = [], [], 0, 0, [], [], []
         for c, b in zip(classes, blocks, strict=True):
-            U, x, k = _unaries(b, heatmaps[c], camera, sig[c], config)
+            fs = Candidates.concatenate(sel_blocks[c]) if occluders is not None and sel_blocks[c] else None
+            U, x, k, h, uv, mk, ev = _unaries(b, heatmaps[c], camera, sig[c], config, occluders, fs)
+            evs.append(ev)
             un.append(U)
             ra.append(x)
             ncl += k
+            nhid += h
+            uvs.append(uv)
+            masks.append(np.ones(uv.shape[:2], bool) if mk is None else mk)
         t1 = time.perf_counter()
         graph, info = build_graph(blocks, un, ra, priors, config, fixed=fixed if it > 1 else (),
                                   unary_clipped=ncl)
+        n_occ_pairs = 0
+        if config.occlusion_pairs and graph.n_variables > 1:
+            terms = [unary_terms(uv, heatmaps[c], sig[c]) for c, uv in zip(classes, uvs, strict=True)]
+            terms = [(a if ev is None else a * ev, b) for (a, b), ev in zip(terms, evs, strict=True)]
+            edges, e11 = pair_terms(blocks, terms, masks, uvs, camera, config)
+            if len(edges):
+                tables = np.zeros((len(edges), 2, 2))
+                tables[:, 1, 1] = e11
+                graph.add_pairwise(edges, tables)
+            n_occ_pairs = len(edges)
         t2 = time.perf_counter()
         n = graph.n_variables
         if keep_graphs:
@@ -253,6 +305,10 @@ def infer(
             "time_refit": t_refit, "time_unary": t1 - t0 - t_refit, "time_graph": t2 - t1,
             "time_solve": t3 - t2,
         })
+        if config.occlusion_aware:
+            stats[-1]["hidden_keypoints"] = nhid
+        if config.occlusion_pairs:
+            stats[-1]["occlusion_pairs"] = n_occ_pairs
         if new == 0:
             break
 
