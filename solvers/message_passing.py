@@ -187,15 +187,19 @@ def bp_arrays(
     time_limit: float | None = None,
     energy=None,
     report=None,
+    decode_fn=None,
 ):
     """Loopy min-sum BP, all messages updated at once with damping.
 
-    Returns ``(best_labels, best_energy, converged)``; labellings come from :func:`decode`.
+    Returns ``(best_labels, best_energy, converged)``; labellings come from ``decode_fn(g, M)``
+    (default :func:`decode`). ``g`` needs ``K``, ``adj.node``, ``beliefs(M)`` and
+    ``message(h, rho, M)``: an :class:`MPGraph` or the compact tables' graph.
     """
     import time
 
     if not 0.0 <= damping < 1.0:
         raise ValueError(f"damping must be in [0, 1), got {damping}")
+    decode_fn = decode if decode_fn is None else decode_fn
     t0 = time.perf_counter()
     H = len(g.adj.node)
     M = np.zeros((H, g.K))
@@ -211,7 +215,7 @@ def bp_arrays(
             M = new
         else:
             delta = 0.0
-        x = decode(g, M)
+        x = decode_fn(g, M)
         e = energy(x) if energy is not None else np.nan
         if e < best_e:
             best_x, best_e = x, e
@@ -223,6 +227,6 @@ def bp_arrays(
         if time_limit is not None and time.perf_counter() - t0 > time_limit:
             break
     if best_x is None:
-        best_x = decode(g, M)
+        best_x = decode_fn(g, M)
         best_e = energy(best_x) if energy is not None else np.nan
     return best_x, best_e, converged

@@ -19,7 +19,7 @@ from .base import (
     register,
 )
 from .local_search import Adjacency, coloring
-from .message_passing import MPGraph, _index, _sorted, trws_arrays
+from .message_passing import MPGraph, _index, _sorted, bp_arrays, trws_arrays
 from .pairwise import ensure_feasible, exact_penalty, pairwise_problem, penalised
 
 __all__ = [
@@ -231,38 +231,8 @@ def compact_trws(g: CompactMP, *, max_iter=100, tol=1e-7, time_limit=None, energ
 def compact_bp(g: CompactMP, *, max_iter=100, damping=0.5, tol=1e-6, time_limit=None,
                energy=None, report=None):
     """:func:`solvers.message_passing.bp_arrays` on a :class:`CompactMP`."""
-    import time
-
-    if not 0.0 <= damping < 1.0:
-        raise ValueError(f"damping must be in [0, 1), got {damping}")
-    t0 = time.perf_counter()
-    H = len(g.adj.node)
-    M = np.zeros((H, g.K))
-    hs = np.arange(H)
-    best_x, best_e, converged = None, np.inf, False
-    for _ in range(max_iter):
-        if H:
-            rho = g.beliefs(M)
-            new = damping * M + (1.0 - damping) * g.message(hs, rho[g.adj.node], M)
-            delta = float(np.abs(new - M).max())
-            M = new
-        else:
-            delta = 0.0
-        x = _compact_decode(g, M)
-        e = energy(x) if energy is not None else np.nan
-        if e < best_e:
-            best_x, best_e = x, e
-        if report is not None and report(best_x, best_e):
-            break
-        if delta <= tol:
-            converged = True
-            break
-        if time_limit is not None and time.perf_counter() - t0 > time_limit:
-            break
-    if best_x is None:
-        best_x = _compact_decode(g, M)
-        best_e = energy(best_x) if energy is not None else np.nan
-    return best_x, best_e, converged
+    return bp_arrays(g, max_iter=max_iter, damping=damping, tol=tol, time_limit=time_limit,
+                     energy=energy, report=report, decode_fn=_compact_decode)
 
 
 def compact_setup(graph: CompiledGraph, seed: int, solver: str, penalty="auto"):
