@@ -420,55 +420,43 @@ class SparseTables:
 
 # ---- factor objects (for FactorGraph.add) -----------------------------------------------
 @dataclass(frozen=True)
-class Potts:
+class _Pair:
+    """A pairwise table type on the pair ``(a, b)``."""
+
+    a: object
+    b: object
+
+    @property
+    def scope(self) -> tuple:
+        return (self.a, self.b)
+
+
+@dataclass(frozen=True)
+class Potts(_Pair):
     """``weight * [x_a != x_b]`` on the pair ``(a, b)``."""
 
-    a: object
-    b: object
     weight: float
-
-    @property
-    def scope(self) -> tuple:
-        return (self.a, self.b)
 
 
 @dataclass(frozen=True)
-class TruncatedLinear:
+class _Truncated(_Pair):
+    weight: float
+    truncation: float = np.inf
+
+
+@dataclass(frozen=True)
+class TruncatedLinear(_Truncated):
     """``weight * min(|x_a - x_b|, truncation)`` (``weight >= 0``, ``truncation > 0``)."""
 
-    a: object
-    b: object
-    weight: float
-    truncation: float = np.inf
-
-    @property
-    def scope(self) -> tuple:
-        return (self.a, self.b)
-
 
 @dataclass(frozen=True)
-class TruncatedQuadratic:
+class TruncatedQuadratic(_Truncated):
     """``weight * min((x_a - x_b)**2, truncation)`` (``weight >= 0``, ``truncation > 0``)."""
 
-    a: object
-    b: object
-    weight: float
-    truncation: float = np.inf
-
-    @property
-    def scope(self) -> tuple:
-        return (self.a, self.b)
-
 
 @dataclass(frozen=True)
-class SparsePairwise:
+class SparsePairwise(_Pair):
     """``default`` on every joint state of ``(a, b)`` except ``entries {(s_a, s_b): value}``."""
 
-    a: object
-    b: object
     default: float
     entries: dict
-
-    @property
-    def scope(self) -> tuple:
-        return (self.a, self.b)
