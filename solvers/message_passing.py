@@ -122,15 +122,20 @@ def trws_arrays(
     time_limit: float | None = None,
     energy=None,
     report=None,
+    decode_fn=None,
+    bound_fn=None,
 ):
     """TRW-S: forward and backward passes over the colour-class order.
 
     Returns ``(best_labels, best_energy, bounds, converged)`` where ``bounds`` lists the bound
     after each forward pass. ``energy(labels)`` scores decoded labellings; ``report(labels,
-    energy, bound)`` returning True stops.
+    energy, bound)`` returning True stops. ``decode_fn(g, M)`` and ``bound_fn(g, M)`` default
+    to :func:`decode` and :func:`trws_bound` (the compact tables' graph brings its own).
     """
     import time
 
+    decode_fn = decode if decode_fn is None else decode_fn
+    bound_fn = trws_bound if bound_fn is None else bound_fn
     t0 = time.perf_counter()
     adj = g.adj
     M = np.zeros((len(adj.node), g.K))
@@ -151,8 +156,8 @@ def trws_arrays(
                 src = gamma[adj.node[out], None] * rho[pos]
                 M[out] = g.message(out, src, M)
             if direction == 0:
-                bounds.append(trws_bound(g, M))
-        x = decode(g, M)
+                bounds.append(bound_fn(g, M))
+        x = decode_fn(g, M)
         e = energy(x) if energy is not None else np.nan
         if e < best_e:
             best_x, best_e = x, e
@@ -164,7 +169,7 @@ def trws_arrays(
         if time_limit is not None and time.perf_counter() - t0 > time_limit:
             break
     if best_x is None:
-        best_x = decode(g, M)
+        best_x = decode_fn(g, M)
         best_e = energy(best_x) if energy is not None else np.nan
     return best_x, best_e, bounds, converged
 

@@ -19,7 +19,7 @@ from .base import (
     register,
 )
 from .local_search import Adjacency, coloring
-from .message_passing import MPGraph, _index, _sorted, bp_arrays, trws_arrays
+from .message_passing import MPGraph, bp_arrays, trws_arrays
 from .pairwise import ensure_feasible, exact_penalty, pairwise_problem, penalised
 
 __all__ = [
@@ -190,42 +190,8 @@ def compact_trws(g: CompactMP, *, max_iter=100, tol=1e-7, time_limit=None, energ
                  report=None):
     """:func:`solvers.message_passing.trws_arrays` on a :class:`CompactMP` (same schedule,
     messages, bound and decoding; no dense tables)."""
-    import time
-
-    t0 = time.perf_counter()
-    adj = g.adj
-    M = np.zeros((len(adj.node), g.K))
-    gamma = 1.0 / np.maximum(np.maximum(g.n_in, g.n_out), 1).astype(float)
-    bounds: list[float] = []
-    best_x, best_e, converged = None, np.inf, False
-    for _ in range(max_iter):
-        for direction in (0, 1):
-            seq = g.class_data if direction == 0 else g.class_data[::-1]
-            for nodes, hf, hb, hs, m, _f in seq:
-                out = hf if direction == 0 else hb
-                if not len(out):
-                    continue
-                rho = g.unary[nodes] + (m @ M[hs ^ 1] if len(hs) else 0.0)
-                pos = (np.searchsorted(nodes, adj.node[out]) if _sorted(nodes)
-                       else _index(nodes, adj.node[out]))
-                M[out] = g.message(out, gamma[adj.node[out], None] * rho[pos], M)
-            if direction == 0:
-                bounds.append(_compact_bound(g, M))
-        x = _compact_decode(g, M)
-        e = energy(x) if energy is not None else np.nan
-        if e < best_e:
-            best_x, best_e = x, e
-        if report is not None and report(best_x, best_e, max(bounds)):
-            break
-        if len(bounds) > 1 and abs(bounds[-1] - bounds[-2]) <= tol * (1.0 + abs(bounds[-1])):
-            converged = True
-            break
-        if time_limit is not None and time.perf_counter() - t0 > time_limit:
-            break
-    if best_x is None:
-        best_x = _compact_decode(g, M)
-        best_e = energy(best_x) if energy is not None else np.nan
-    return best_x, best_e, bounds, converged
+    return trws_arrays(g, max_iter=max_iter, tol=tol, time_limit=time_limit, energy=energy,
+                       report=report, decode_fn=_compact_decode, bound_fn=_compact_bound)
 
 
 def compact_bp(g: CompactMP, *, max_iter=100, damping=0.5, tol=1e-6, time_limit=None,
