@@ -47,6 +47,7 @@ from .tables import (
     TruncatedLinear,
     TruncatedQuadratic,
     check_distance_params,
+    per_factor,
 )
 
 __all__ = ["CompiledGraph", "FactorGraph", "TableGroup"]
@@ -689,13 +690,7 @@ class FactorGraph:
         what = "add_sparse_pairwise"
         e = self._pair_edges(edges, what)
         E = len(e)
-        try:
-            d = np.broadcast_to(np.asarray(default, dtype=np.float64), (E,)).copy()
-        except (ValueError, TypeError):
-            raise FactorError(
-                f"{what}: default must be a number or an array of {E}, got shape "
-                f"{np.shape(default)}"
-            ) from None
+        d = per_factor(default, "default", E, what)
         bad = ~np.isfinite(d)
         if bad.any():
             k = int(np.argmax(bad))

@@ -63,18 +63,23 @@ def _ro(a: np.ndarray) -> np.ndarray:
 
 
 # ---- validation -------------------------------------------------------------------------
+def per_factor(value, name: str, count: int, what: str) -> np.ndarray:
+    """``value`` (a number or an array of ``count``) as float64 [count], or
+    :class:`FactorError` naming ``name`` and the shape given."""
+    try:
+        return np.broadcast_to(np.asarray(value, dtype=np.float64), (count,)).copy()
+    except (ValueError, TypeError):
+        raise FactorError(
+            f"{what}: {name} must be a number or an array of {count}, got shape {np.shape(value)}"
+        ) from None
+
+
 def check_distance_params(kind: str, weight, truncation, count: int, what: str):
     """``(weight [count], truncation [count])`` as float64, or :class:`FactorError` naming the
     first bad value."""
     if kind not in DISTANCE_KINDS:
         raise FactorError(f"{what}: unknown table kind {kind!r}; expected one of {DISTANCE_KINDS}")
-    try:
-        w = np.broadcast_to(np.asarray(weight, dtype=np.float64), (count,)).copy()
-    except (ValueError, TypeError):
-        raise FactorError(
-            f"{what}: weight must be a number or an array of {count}, got shape "
-            f"{np.shape(weight)}"
-        ) from None
+    w = per_factor(weight, "weight", count, what)
     bad = ~np.isfinite(w)
     if bad.any():
         k = int(np.argmax(bad))
@@ -89,13 +94,7 @@ def check_distance_params(kind: str, weight, truncation, count: int, what: str):
         )
     if truncation is None:
         raise FactorError(f"{what}: truncation is required (a number > 0, or inf for none)")
-    try:
-        t = np.broadcast_to(np.asarray(truncation, dtype=np.float64), (count,)).copy()
-    except (ValueError, TypeError):
-        raise FactorError(
-            f"{what}: truncation must be a number or an array of {count}, got shape "
-            f"{np.shape(truncation)}"
-        ) from None
+    t = per_factor(truncation, "truncation", count, what)
     bad = np.isnan(t) | ~(t > 0)
     if bad.any():
         k = int(np.argmax(bad))
