@@ -100,6 +100,20 @@ def test_clutter_models_and_placement():
         assert cam.depth(o.box3d()).min() >= 0.3 or cam.depth(o.box3d()).max() <= 0
 
 
+def test_clutter_in_a_room_narrower_than_the_object():
+    # a wall object wider than its wall used to make rng.uniform raise (high < low)
+    import dataclasses
+
+    rng = np.random.default_rng(1)
+    scene, cam = sample_view(rng, (160, 120))
+    r = scene.room
+    narrow = dataclasses.replace(r, x_max=r.x_min + 0.35, z_max=r.z_min + 0.35)
+    out = add_clutter(dataclasses.replace(scene, room=narrow), cam, rng, n=30)
+    for o in out.objects[len(scene.objects):]:
+        fp = o.footprint()
+        assert (fp[:, 0] <= narrow.x_max + 1e-6).all() and (fp[:, 1] <= narrow.z_max + 1e-6).all()
+
+
 def test_texture_sources_ship_with_scikit_image():
     grey, colour = texture_sources()
     assert len(grey) >= 3 and len(colour) >= 4

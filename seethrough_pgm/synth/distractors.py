@@ -70,6 +70,8 @@ def add_clutter(scene: Scene, camera, rng: np.random.Generator, n: int | None = 
             if wall:
                 side = int(rng.integers(4))
                 gap = 0.02
+                if w > (room.z_max - room.z_min if side < 2 else room.x_max - room.x_min):
+                    continue  # wider than the wall: no position to draw (keeps the draws of every other case)
                 if side == 0:  # x_min wall, facing +x
                     theta, x, z = -math.pi / 2, room.x_min + d / 2 + gap, rng.uniform(room.z_min + w / 2, room.z_max - w / 2)
                 elif side == 1:  # x_max wall, facing -x
@@ -81,6 +83,8 @@ def add_clutter(scene: Scene, camera, rng: np.random.Generator, n: int | None = 
                 if w > (room.z_max - room.z_min if side < 2 else room.x_max - room.x_min) - 0.1:
                     continue
             else:
+                if min(room.x_max - room.x_min, room.z_max - room.z_min) < 0.6:
+                    continue  # no floor spot 0.3 m from every wall
                 theta = rng.uniform(-math.pi, math.pi)
                 x = rng.uniform(room.x_min + 0.3, room.x_max - 0.3)
                 z = rng.uniform(room.z_min + 0.3, room.z_max - 0.3)
