@@ -30,6 +30,7 @@ from seethrough_pgm.candidates import (
     refine_candidates,
 )
 from seethrough_pgm.inference import InferenceConfig, InferenceResult, infer
+from seethrough_pgm.inference.evidence import describe, gather
 from seethrough_pgm.keypoints import Heatmaps, peaks
 from seethrough_pgm.keypoints.detector import KeypointDetector, as_rgb_uint8
 from seethrough_pgm.keypoints.protocol import Detector, detector_sigma
@@ -107,6 +108,10 @@ class SeeThrough:
     candidate_config : candidates.CandidateConfig, optional
         Base of the candidate stage's config (default its defaults); ``config.candidates``
         and ``config.tau_u`` are applied on top.
+    evidence : sequence of EvidenceSource, optional
+        More networks whose verdict enters the unaries (:mod:`seethrough_pgm.inference.evidence`;
+        e.g. :class:`seethrough_pgm.baselines.evidence.DetectorEvidence`), run by
+        :meth:`predict` on the image (not by :meth:`predict_heatmaps`, which has no image).
     """
 
     def __init__(
@@ -118,6 +123,7 @@ class SeeThrough:
         config: InferenceConfig | None = None,
         candidate_config: CandidateConfig | None = None,
         solver_params: Mapping[str, Any] | None = None,
+        evidence: Sequence[Any] | None = None,
     ) -> None:
         config = config or InferenceConfig.load_default()
         self.solver: solvers.Solver | None = None
@@ -144,6 +150,7 @@ class SeeThrough:
             raise ValueError(f"object classes repeat a name: {[c.name for c in classes]}")
         self.object_classes = tuple(classes)
         self._detector = detector
+        self.evidence = tuple(evidence or ())
         raw = {}
         if priors is None:
             names = {c.name for c in classes}
@@ -226,11 +233,16 @@ class SeeThrough:
         t = time.perf_counter()
         hm_all = self.detector.heatmaps(img)
         t_det = time.perf_counter() - t
+        ev = None
+        if self.evidence:
+            t = time.perf_counter()
+            ev = gather(self.evidence, img, camera)
+            t_det += time.perf_counter() - t
         return self.predict_heatmaps(hm_all, camera, return_details=return_details,
-                                     estimate_height=estimate_height, _t_detect=t_det)
+                                     estimate_height=estimate_height, _t_detect=t_det, _evidence=ev)
 
     def predict_heatmaps(self, heatmaps, camera, *, return_details: bool = False,
-                         estimate_height: bool = False, _t_detect: float = 0.0):
+                         estimate_height: bool = False, _t_detect: float = 0.0, _evidence=None):
         """The scene mockup from keypoint maps already computed (e.g. by a simulated detector).
 
         ``heatmaps`` holds the channels of every class (see :func:`stack_heatmaps` to combine
@@ -238,6 +250,8 @@ class SeeThrough:
         """
         stage = self.propose(heatmaps, camera)
         stage["timings"]["detect"] = _t_detect
+        if _evidence:
+            stage["evidence"] = _evidence
         if not estimate_height:
             return self.select(stage, camera, return_details=return_details)
         out = self.select(stage, camera, return_details=return_details, estimate_height=True)
@@ -250,6 +264,8 @@ class SeeThrough:
         cam1 = scaled_camera(camera, h1 / h0)
         stage1 = self.propose(heatmaps, cam1)
         stage1["timings"]["detect"] = _t_detect
+        if _evidence:
+            stage1["evidence"] = _evidence
         stage1["timings"]["candidates_first_height"] = stage["timings"]["candidates"]
         out1 = self.select(stage1, cam1, return_details=return_details, estimate_height=True)
         mk1 = out1[0] if return_details else out1
@@ -310,6 +326,8 @@ class SeeThrough:
         t = time.perf_counter()
         mockup = self._mockup(res, camera, cfg, {n: len(c) for n, c in stage["candidates"].items()})
         mockup.inference["eye_height"] = height
+        if stage.get("evidence"):
+            mockup.inference["evidence"] = describe(stage["evidence"])
         tm["mockup"] = time.perf_counter() - t
         mockup.inference["timings"] = {k: round(v, 4) for k, v in tm.items()}
         if return_details:
@@ -375,7 +393,7 @@ class SeeThrough:
             and cfg.solver_params == self.config.solver_params else None
         return infer({o.name: cands[o.name] for o in self.object_classes}, hms, camera, self.priors,
                      cfg, sigma=sig, refit={o.name: make_refit(o) for o in self.object_classes},
-                     keep_graphs=keep_graphs, solver=solver)
+                     keep_graphs=keep_graphs, solver=solver, evidence=stage.get("evidence"))
 
     def _mockup(self, res: InferenceResult, camera, cfg, n_cands) -> SceneMockup:
         objs = []

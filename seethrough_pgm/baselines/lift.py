@@ -20,6 +20,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial import ConvexHull, QhullError
 
+from seethrough_pgm.world.boxes import box_iou2d
 from seethrough_pgm.world.geometry import object_to_world, wrap_angle
 from seethrough_pgm.world.mockup import MockupObject, SceneMockup
 from seethrough_pgm.world.schema import Pose
@@ -159,19 +160,6 @@ def fit_box(camera, points: np.ndarray, theta: float, box: Sequence[float], *,
     ok = bool(np.all(np.isfinite(pb)))
     rms = float(np.sqrt(np.mean((_clip_box(pb, W, H) - target) ** 2))) if ok else np.inf
     return BoxFit(float(q[0]), float(q[1]), float(theta), s, rms, ok)
-
-
-def box_iou2d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of 2D boxes ``a [N, 4]`` and ``b [M, 4]`` (x0, y0, x1, y1) -> ``[N, M]``."""
-    a = np.asarray(a, float).reshape(-1, 4)
-    b = np.asarray(b, float).reshape(-1, 4)
-    ix = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
-    iy = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
-    inter = ix * iy
-    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    union = area_a[:, None] + area_b[None, :] - inter
-    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
 
 
 def nms(boxes: np.ndarray, scores: np.ndarray, iou: float = 0.4, max_out: int | None = None) -> np.ndarray:

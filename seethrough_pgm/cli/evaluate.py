@@ -52,6 +52,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="weights of a baseline instead of the shipped ones "
                              "(detector=FILE.pt, exemplar=BANK.npz); repeatable")
     parser.add_argument("--config", metavar="FILE", help="inference config JSON (default: the shipped one)")
+    parser.add_argument("--evidence", default="none", choices=["none", "detector"],
+                        help="photo folders: more evidence in the SeeThrough variants' unaries "
+                             "(as `seethrough run --evidence`; default none)")
+    parser.add_argument("--fusion", metavar="FILE", help="with --evidence detector: fusion weights JSON")
     parser.add_argument("--limit", type=int, metavar="N", help="at most N images (a random sample)")
     parser.add_argument("--order-seed", type=int, default=0, help="seed of the image order (default 0)")
     parser.add_argument("--minutes", type=float, metavar="M",
@@ -88,6 +92,9 @@ def run(args: argparse.Namespace) -> int:
 
     if photos.is_photo_folder(args.data):  # real photos with 2D boxes, read in place
         return photos.evaluate_photos(args, methods)
+    if args.evidence != "none" or args.fusion:
+        raise CLIError(f"--evidence {args.evidence}: runs on photo folders only; on renders measure it "
+                       "with benchmarks/evidence_fusion.py eval")
     _checks.int_in(args.gallery, "--gallery", 0, MAX_GALLERY)
     _checks.finite(args.tau_j, "--tau-j", 0, 1, hi_open=True)
     _checks.finite(args.tau_theta, "--tau-theta", 0, 180, lo_open=True)

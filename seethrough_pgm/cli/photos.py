@@ -50,7 +50,16 @@ def _run_args(args, method: str, out: Path) -> argparse.Namespace:
         argv += ["--config", args.config]
     if args.keypoints:
         argv += ["--weights", args.keypoints]
+    if m_has_unaries(method) and getattr(args, "evidence", "none") != "none":
+        argv += ["--evidence", args.evidence]
+        if getattr(args, "fusion", None):
+            argv += ["--fusion", args.fusion]
     return p.parse_args(argv)
+
+
+def m_has_unaries(method: str) -> bool:
+    """The SeeThrough variants (not the baselines) take ``--evidence``."""
+    return method not in ("detector", "exemplar")
 
 
 def _refuse_unsupported(args) -> None:
@@ -132,7 +141,7 @@ def evaluate_photos(args: argparse.Namespace, methods: list[str]) -> int:
     cache = _checks.out_folder(args.cache, "--cache") if args.cache else out
     metrics = {"data": str(Path(args.data).resolve()), "kind": "photos",
                "photos_sha256": photos_digest(items), "photos": [it.stem for it in items],
-               "methods": {}}
+               "evidence": args.evidence, "methods": {}}
     cells: dict[str, dict[str, Image.Image]] = {}
     failed = False
     for m in methods:

@@ -81,6 +81,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", default="seethrough", metavar="NAME",
                         help="seethrough (default), no-pairwise, single-iteration, or a baseline: "
                              "detector, exemplar (see docs/baselines.md)")
+    parser.add_argument("--evidence", default="none", choices=["none", "detector"],
+                        help="more evidence in the unaries of the SeeThrough methods: 'detector' adds "
+                             "the box detector's support with learnt weights (default none)")
+    parser.add_argument("--fusion", metavar="FILE",
+                        help="with --evidence detector: fusion weights JSON (default: the shipped "
+                             "seethrough_pgm/data/baselines/fusion.json)")
     parser.add_argument("--dump-graphs", metavar="DIR",
                         help="write each selection round's factor graph: DIR/<image stem>/"
                              "round<k>.uai and round<k>.json (for bench-solvers --family scenes:DIR)")
@@ -285,6 +291,11 @@ def run_key(args, cfg, image: Path) -> str:
         "intrinsics": _sha_file(args.intrinsics) if args.intrinsics else None,
         "pitch": args.pitch, "height_m": args.height_m, "shipped_data": _shipped_data(),
     }
+    ev = getattr(args, "evidence", "none")
+    if ev != "none" and args.method not in ("detector", "exemplar"):  # keys of earlier runs unchanged
+        from seethrough_pgm.baselines.evidence import DEFAULT_FUSION
+
+        rec["evidence"] = {"sources": ev, "fusion": _sha_file(args.fusion or DEFAULT_FUSION)}
     return hashlib.sha256(json.dumps(rec, sort_keys=True, default=str).encode()).hexdigest()[:20]
 
 
@@ -350,6 +361,12 @@ def _models(args, out, sizes=None, images=None, load: bool = True) -> dict:
 
     if args.method not in METHODS:
         raise CLIError(f"--method: unknown method {args.method!r}; known: {', '.join(METHODS)}")
+    if getattr(args, "evidence", "none") == "none" and getattr(args, "fusion", None):
+        raise CLIError("--fusion: goes with --evidence detector")
+    if args.fusion and not Path(args.fusion).is_file():
+        raise CLIError(f"--fusion: no fusion weights file {args.fusion!r}")
+    if args.method in ("detector", "exemplar") and args.evidence != "none":
+        raise CLIError(f"--evidence {args.evidence}: method {args.method!r} has no unaries to add it to")
     if args.method not in ("detector", "exemplar"):
         cfg = {"no-pairwise": lambda c: c.replace(pairwise=False),
                "single-iteration": lambda c: c.replace(iterations=1)}.get(args.method, lambda c: c)(cfg)
@@ -377,10 +394,21 @@ def _method(args, cfg, classes) -> dict:
         if args.method in ("detector", "exemplar"):
             st = make_method(args.method)
         else:
-            st = SeeThrough(objs, detector=detector, config=cfg)
+            st = SeeThrough(objs, detector=detector, config=cfg, evidence=_evidence(args))
     except FileNotFoundError as exc:
         raise CLIError(str(exc)) from None
+    except ValueError as exc:  # a fusion file of the wrong content
+        raise CLIError(f"--fusion: {exc}") from None
     return {"objs": objs, "st": st}
+
+
+def _evidence(args) -> list:
+    """The evidence sources ``--evidence`` names."""
+    if getattr(args, "evidence", "none") == "none":
+        return []
+    from seethrough_pgm.baselines.evidence import DetectorEvidence
+
+    return [DetectorEvidence.load_default(fusion=args.fusion)]
 
 
 def process_image(ctx: dict, p: Path, key: str) -> str:

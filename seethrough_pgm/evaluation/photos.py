@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from seethrough_pgm.world.boxes import box_corners_3d
+from seethrough_pgm.world.boxes import box_iou2d, project_boxes
 
 #: The files of one photo; ``cam_K.txt`` is optional.
 PHOTO_FILES = ("img.jpg", "detections.json")
@@ -105,26 +105,6 @@ def photos_digest(items: Sequence[PhotoItem]) -> str:
     return h.hexdigest()
 
 
-def project_boxes(boxes: np.ndarray, camera) -> tuple[np.ndarray, np.ndarray]:
-    """Image rectangles of ground-aligned 3D boxes [n, 7]: the bounding rectangle of each
-    box's projected corners (corners behind the camera left out), clipped to the image.
-    Returns ``(rects [n, 4], kept [n] bool)``; a box with no area inside the image is not
-    kept (its row is NaN)."""
-    boxes = np.asarray(boxes, float).reshape(-1, 7)
-    rects = np.full((len(boxes), 4), np.nan)
-    if not len(boxes):
-        return rects, np.zeros(0, bool)
-    uv = camera.project(box_corners_3d(boxes))  # [n, 8, 2], NaN behind the camera
-    ok = np.isfinite(uv).all(-1)  # [n, 8]
-    lo = np.where(ok[..., None], uv, np.inf).min(1)
-    hi = np.where(ok[..., None], uv, -np.inf).max(1)
-    size = np.array([camera.width, camera.height], float)
-    lo, hi = np.clip(lo, 0, size), np.clip(hi, 0, size)
-    kept = ok.any(1) & (hi > lo).all(1)
-    rects[kept] = np.concatenate([lo, hi], 1)[kept]
-    return rects, kept
-
-
 def mockup_boxes(mockup, camera, cls: str = "chair") -> np.ndarray:
     """Image boxes [n, 4] of the mockup's objects of class ``cls`` (:func:`project_boxes`;
     boxes with no area inside the image are dropped)."""
@@ -135,15 +115,8 @@ def mockup_boxes(mockup, camera, cls: str = "chair") -> np.ndarray:
     return rects[kept]
 
 
-def iou2d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pairwise IoU of boxes a [n, 4] and b [m, 4] -> [n, m]."""
-    a, b = np.asarray(a, float).reshape(-1, 4), np.asarray(b, float).reshape(-1, 4)
-    lo = np.maximum(a[:, None, :2], b[None, :, :2])
-    hi = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.prod(np.clip(hi - lo, 0, None), axis=-1)
-    area = lambda x: np.prod(x[:, 2:] - x[:, :2], axis=-1)  # noqa: E731
-    union = area(a)[:, None] + area(b)[None, :] - inter
-    return np.where(union > 0, inter / np.where(union > 0, union, 1), 0.0)
+#: IoU of image boxes (one implementation, in :mod:`seethrough_pgm.world.boxes`).
+iou2d = box_iou2d
 
 
 def match_boxes(pred: np.ndarray, truth: np.ndarray, threshold: float) -> tuple[int, int, int]:

@@ -164,6 +164,7 @@ def infer(
     refit: RefitFn | Mapping[str, RefitFn] | None = None,
     keep_graphs: bool = False,
     solver: solvers.Solver | None = None,
+    evidence: Mapping[str, Any] | None = None,
 ) -> InferenceResult:
     """Select objects among candidates, round after round (see the module docstring).
 
@@ -187,6 +188,10 @@ def infer(
     solver : solvers.Solver, optional
         A configured solver, used as it is instead of ``config.solver`` and
         ``config.solver_params`` (and ``config.seed``).
+    evidence : mapping class -> BoxEvidence, optional
+        More evidence per class (:mod:`seethrough_pgm.inference.evidence`): its
+        ``energies(block, camera)`` are added to the unaries of that class's candidates in
+        every round (after refits, so on the candidates' current boxes).
 
     Returns
     -------
@@ -234,6 +239,8 @@ def infer(
         for c, b in zip(classes, blocks, strict=True):
             fs = Candidates.concatenate(sel_blocks[c]) if occluders is not None and sel_blocks[c] else None
             U, x, k, h, uv, mk, ev = _unaries(b, heatmaps[c], camera, sig[c], config, occluders, fs)
+            if evidence is not None and c in evidence and len(b):
+                U = U + evidence[c].energies(b, camera)
             evs.append(ev)
             un.append(U)
             ra.append(x)

@@ -23,11 +23,13 @@ __all__ = [
     "box_corners_3d",
     "box_corners_xz",
     "box_from_points",
+    "box_iou2d",
     "box_volume",
     "floor_intersection_area",
     "intersection_volume",
     "iou3d",
     "overlap_fraction",
+    "project_boxes",
 ]
 
 BOX_FIELDS = ("cx", "cz", "hx", "hz", "yaw", "y_min", "y_max")
@@ -203,3 +205,41 @@ def box_corners_3d(boxes: np.ndarray) -> np.ndarray:
     top = bottom.copy()
     top[..., 1] = b[:, 6:7]
     return np.concatenate([bottom, top], 1)
+
+
+def project_boxes(boxes: np.ndarray, camera) -> tuple[np.ndarray, np.ndarray]:
+    """Image rectangles of ground-aligned 3D boxes [n, 7]: the bounding rectangle of each
+    box's projected corners (corners behind the camera left out), clipped to the image.
+    Returns ``(rects [n, 4], kept [n] bool)``; a box with no area inside the image is not
+    kept (its row is NaN)."""
+    boxes = np.asarray(boxes, float).reshape(-1, 7)
+    rects = np.full((len(boxes), 4), np.nan)
+    if not len(boxes):
+        return rects, np.zeros(0, bool)
+    uv = camera.project(box_corners_3d(boxes))  # [n, 8, 2], NaN behind the camera
+    ok = np.isfinite(uv).all(-1)  # [n, 8]
+    lo = np.where(ok[..., None], uv, np.inf).min(1)
+    hi = np.where(ok[..., None], uv, -np.inf).max(1)
+    size = np.array([camera.width, camera.height], float)
+    lo, hi = np.clip(lo, 0, size), np.clip(hi, 0, size)
+    kept = ok.any(1) & (hi > lo).all(1)
+    rects[kept] = np.concatenate([lo, hi], 1)[kept]
+    return rects, kept
+
+
+def box_iou2d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of image boxes ``a [N, 4]`` and ``b [M, 4]`` (x0, y0, x1, y1) -> ``[N, M]``; a pair
+    whose union has no area has IoU 0.
+
+    >>> box_iou2d(np.array([[0, 0, 2, 2.]]), np.array([[1, 0, 3, 2.]])).round(4).tolist()
+    [[0.3333]]
+    """
+    a = np.asarray(a, float).reshape(-1, 4)
+    b = np.asarray(b, float).reshape(-1, 4)
+    ix = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
+    iy = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
+    inter = ix * iy
+    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    union = area_a[:, None] + area_b[None, :] - inter
+    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
