@@ -13,6 +13,11 @@ Two subcommands:
     ``shift = -w_unary (c1 / a1 - c0 / a0)`` (the tuned ``unary_bias`` keeps its meaning).
     Also reports each source alone and fused as a ranking (ROC AUC, average precision).
 
+``eval --data VAL --grid W:E0,... --out grid.json`` then ``pick --grid-result grid.json --out fusion.json``
+    The shipped weights: end-to-end LocAng F1 on val renders for each ``(weight, neutral
+    support e0)`` (energy ``weight * (-logit e + logit e0)``), the best kept. The regression's
+    weights (``fit``) gate too hard end to end: they lower recall on val (see the README there).
+
 ``eval --data DIR [--limit N] --fusion fusion.json``
     The default selection with the keypoint unaries only against the same with the detector's
     evidence added, on the same candidates (``SeeThrough.propose`` once per image): LocAng
@@ -152,10 +157,14 @@ def evaluate(args) -> int:
     kp = KeypointDetector.load_default()
     st = SeeThrough(["chair"], detector=kp)
     dev = DetectorEvidence.load_default(fusion=args.fusion)
-    scales = [float(v) for v in args.scales.split(",")]
+    scales = [float(v) for v in args.scales.split(",") if v.strip()]
     w = dev.weights
     variants = {("fused" if k == 1.0 else f"fused x{k:g}"): FusionWeights(w.weight * k, w.shift * k, w.floor)
                 for k in scales}
+    for g in args.grid.split(",") if args.grid else []:
+        # weight:e0 -> energy weight * (-logit e + logit e0): neutral at support e0
+        wt, e0 = (float(v) for v in g.split(":"))
+        variants[f"w={wt:g} e0={e0:g}"] = FusionWeights(wt, wt * float(np.log(e0 / (1 - e0))), w.floor)
     names = ("keypoints", *variants)
     accs = {k: Accumulator() for k in names}
     per_image = {k: [] for k in names}
@@ -215,6 +224,25 @@ def evaluate(args) -> int:
     return 0
 
 
+def pick(args) -> int:
+    """The val grid's best variant (LocAng F1 over all chairs) as the fusion weights file."""
+    from seethrough_pgm.inference.evidence import FusionWeights
+
+    d = json.loads(Path(args.grid_result).read_text())
+    cands = {k: v for k, v in d["variants"].items()}
+    best = max(cands, key=lambda k: d["results"][k]["all"]["f1"])
+    r = d["results"][best]["all"]
+    w = FusionWeights(float(cands[best]["weight"]), float(cands[best]["shift"]), float(cands[best]["floor"]),
+                      fitted_on=f"best LocAng F1 ({r['f1']:.3f}, keypoints alone "
+                                f"{d['results']['keypoints']['all']['f1']:.3f}) of the variants of "
+                                f"`{d['command']}` ({d['images']} synthetic val images); "
+                                f"python benchmarks/evidence_fusion.py pick --grid-result {args.grid_result}")
+    print(best, json.dumps(w.to_dict()))
+    if args.out:
+        w.save(args.out)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -229,8 +257,14 @@ def main(argv=None) -> int:
     e.add_argument("--limit", type=int)
     e.add_argument("--fusion", type=Path)
     e.add_argument("--scales", default="1", help="comma-separated multipliers of the fusion weight and shift")
+    e.add_argument("--grid", help="more variants WEIGHT:E0,... (neutral at support E0), for tuning on val")
     e.add_argument("--out", type=Path)
+    k = sub.add_parser("pick")
+    k.add_argument("--grid-result", type=Path, required=True, help="an eval --grid run's JSON (on val)")
+    k.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
+    if args.cmd == "pick":
+        return pick(args)
     import torch
 
     torch.set_num_threads(1)
