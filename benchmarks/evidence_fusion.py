@@ -39,8 +39,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-BINS = (None, "low", "medium", "heavy")
+from occlusion_aware import BINS, _f1, _rows  # the same LocAng counting and bootstrap statistic
 
 
 def _wrap(a):
@@ -126,20 +125,6 @@ def fit(args) -> int:
         Path(args.report).parent.mkdir(parents=True, exist_ok=True)
         Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
     return 0
-
-
-def _rows(acc, b):
-    P = [r for r in acc._rows["pred"] if b is None or r[1] == b]
-    G = [r for r in acc._rows["gt"] if b is None or r[1] == b]
-    return [sum(bool(r[5]) for r in P), len(P), sum(bool(r[5]) for r in G), len(G)]
-
-
-def _f1(c: np.ndarray) -> np.ndarray:
-    with np.errstate(divide="ignore", invalid="ignore"):
-        p = c[..., 0] / c[..., 1]
-        r = c[..., 2] / c[..., 3]
-        f = 2 * p * r / (p + r)
-    return np.nan_to_num(f)
 
 
 def evaluate(args) -> int:

@@ -53,7 +53,7 @@ import numpy as np
 
 from seethrough_pgm.evaluation.metrics import TAU_J, TAU_THETA_DEG, f1
 from seethrough_pgm.objects import AZIMUTH_SYMMETRY
-from seethrough_pgm.world.boxes import box_corners_3d, iou3d
+from seethrough_pgm.world.boxes import box_corners_3d, box_iou2d, iou3d
 
 __all__ = [
     "MEASURES",
@@ -165,14 +165,7 @@ def iou2d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     for name, x in (("a", a), ("b", b)):
         if np.any(x[:, 2] < x[:, 0]) or np.any(x[:, 3] < x[:, 1]) or not np.all(np.isfinite(x)):
             raise ValueError(f"iou2d: {name} must hold finite (x0, y0, x1, y1) with x1 >= x0, y1 >= y0")
-    iw = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
-    ih = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
-    inter = iw * ih
-    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    union = area_a[:, None] + area_b[None, :] - inter
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(union > 0, inter / union, 0.0)
+    return box_iou2d(a, b)
 
 
 def max_iou_correspondence(J: np.ndarray, allowed: np.ndarray | None = None):
