@@ -114,6 +114,24 @@ def test_clutter_in_a_room_narrower_than_the_object():
         assert (fp[:, 0] <= narrow.x_max + 1e-6).all() and (fp[:, 1] <= narrow.z_max + 1e-6).all()
 
 
+def test_dataset_skips_a_seed_whose_layout_placed_nothing(tmp_path, monkeypatch):
+    import seethrough_pgm.synth.dataset as D
+    from seethrough_pgm.synth.scenes import LayoutError
+
+    real, calls = D.sample_image, []
+
+    def flaky(seed, **kw):
+        calls.append(seed)
+        if len(calls) == 2:
+            raise LayoutError("layout rows placed nothing")
+        return real(seed, **kw)
+
+    monkeypatch.setattr(D, "sample_image", flaky)
+    m = write_dataset(tmp_path / "d", 3, seed=0, size=(64, 48), split="train", progress=False)
+    seeds = [e["seed"] for e in m["files"]]
+    assert len(seeds) == 3 and calls[1] not in seeds and seeds == [calls[0], *calls[2:4]]
+
+
 def test_texture_sources_ship_with_scikit_image():
     grey, colour = texture_sources()
     assert len(grey) >= 3 and len(colour) >= 4

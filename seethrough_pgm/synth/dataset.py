@@ -50,6 +50,7 @@ from seethrough_pgm.synth.scenes import (
     FAMILIES,
     HELD_OUT_FAMILY,
     TRAIN_FAMILIES,
+    LayoutError,
     ModelPool,
     save_scene_database,
     scene_database,
@@ -229,7 +230,11 @@ def _write_images(out: Path, done: list[dict], n: int,
         while len(files) < n:
             if cand >= _SEED_STRIDE:
                 raise RuntimeError("ran out of image seeds")
-            s, res, extra = draw(cand)
+            try:
+                s, res, extra = draw(cand)
+            except LayoutError:  # this seed's layout placed nothing: the next seed
+                cand += 1
+                continue
             cand += 1
             if not accept(res, counts, cand):
                 continue

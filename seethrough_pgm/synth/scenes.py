@@ -39,6 +39,7 @@ from seethrough_pgm.world.schema import Pose, Room, Scene, SceneObject
 __all__ = [
     "FAMILIES",
     "HELD_OUT_FAMILY",
+    "LayoutError",
     "TRAIN_FAMILIES",
     "CLEARANCE",
     "SECOND_GROUP_P",
@@ -65,6 +66,10 @@ SECOND_GROUP_P = 0.25
 
 
 # ---------------------------------------------------------------- model pool
+class LayoutError(RuntimeError):
+    """A layout family placed nothing for this seed (rare; a dataset writer draws the next seed)."""
+
+
 class ModelPool:
     """A fixed set of models per (class, style) that layouts draw from, built lazily.
 
@@ -518,7 +523,7 @@ def generate_scene(seed: int | np.random.Generator | None = None, family: str | 
     L = _Layout(rng, pool)
     _FAMILY_FUNCS[family](L)
     if not L.items:  # every family places at least its first object; guard anyway
-        raise RuntimeError(f"layout {family} placed nothing")
+        raise LayoutError(f"layout {family} placed nothing")
     lo, hi = _extent(L._all)
     if rng.random() < SECOND_GROUP_P:
         _second_group(L, family, lo, hi)
