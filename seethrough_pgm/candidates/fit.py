@@ -185,19 +185,8 @@ def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None,
     if bounds is not None:
         lo_b, hi_b = bounds
     for it in range(iters):
-        Jt = J.transpose(1, 2)
-        JtJ = Jt @ J
-        g = (Jt @ r[..., None])[..., 0]
-        if reg is not None:
-            wf = w if fr is None else w * fr
-            g = g + wf * (wf * (params - c0))
-            d = torch.diagonal(JtJ, dim1=1, dim2=2)
-            d.add_(wf * wf)
-        # J^T J + lam (diag(J^T J) + 1e-6 I), the damping added on the diagonal only
-        A = JtJ
-        d = torch.diagonal(A, dim1=1, dim2=2)
-        d.add_(lam[:, None] * (d + eps))
-        step, info = torch.linalg.solve_ex(A, -g)
+        step, info = _damped_step(J, r, params, lam, eps, w if reg is not None else None,
+                                  c0 if reg is not None else None, fr)
         ok = (info == 0) & torch.isfinite(step).all(-1)
         if max_step is not None:
             ratio = (step.abs() / max_step).amax(-1)
@@ -239,6 +228,43 @@ def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None,
         return params, cost, valid
     out_p[rows], out_c[rows], out_v[rows] = params, cost, valid
     return out_p, out_c, out_v
+
+
+def _damped_step(J, r, params, lam, eps, w=None, c0=None, free=None):
+    """The Marquardt step ``-(A)^-1 g`` of :func:`_lm`, ``A = J^T J + diag(D)`` with the
+    regulariser ``w`` (columns ``free``) and the damping ``lam (diag(J^T J) + w^2 + eps)`` in
+    ``D``; ``(step [b,P], info [b])`` (info 0: solved).
+
+    With fewer residuals than parameters (``R < P``: the pair fits' 4 against 13) the
+    Woodbury identity solves ``R x R`` systems, ``A^-1 = D^-1 - D^-1 J^T (I + J D^-1 J^T)^-1 J
+    D^-1``, and ``J^T J`` is never formed; otherwise ``A`` is formed and solved directly."""
+    R, P = J.shape[1], J.shape[2]
+    g = (J * r[..., None]).sum(1)  # J^T r
+    colsq = (J * J).sum(1)  # diag(J^T J)
+    if w is not None:
+        wf = w if free is None else w * free
+        w2 = wf * wf
+        g = g + w2 * (params - c0)
+        d0 = colsq + w2
+    else:
+        w2 = None
+        d0 = colsq
+    damp = lam[:, None] * (d0 + eps)
+    if R < P:
+        D = damp if w2 is None else damp + w2
+        Di = 1.0 / D
+        JD = J * Di[:, None, :]
+        S = JD @ J.transpose(1, 2)
+        S.diagonal(dim1=1, dim2=2).add_(1.0)
+        u = (JD * g[:, None, :]).sum(-1)  # J D^-1 g
+        y, info = torch.linalg.solve_ex(S, u)
+        return Di * ((J * y[..., None]).sum(1) - g), info
+    A = J.transpose(1, 2) @ J
+    d = torch.diagonal(A, dim1=1, dim2=2)
+    if w2 is not None:
+        d.add_(w2)
+    d.add_(damp)
+    return torch.linalg.solve_ex(A, -g)
 
 
 def _bilinear(maps, scale, offset, uv, ch, grad: bool = True):
