@@ -111,7 +111,12 @@ class _Model:
             return J
         # shape: s (R_y b)^T D per basis vector
         E = torch.stack([D0 * c - D2 * sn, D1, D0 * sn + D2 * c], -1)  # [B,J,R,3]
-        Jp = so[..., None] * (E @ ctx["basis"])  # [B,J,R,k]
+        basis = ctx["basis"]
+        if basis.shape[0] == 1:
+            # one basis for the whole batch (every keypoint): a GEMM per keypoint, not B tiny ones
+            Jp = so[..., None] * torch.einsum("bjrc,jck->bjrk", E, basis[0])
+        else:
+            Jp = so[..., None] * (E @ basis)  # [B,J,R,k]
         return torch.cat([J, Jp], -1)
 
     def reg_weights(self, alpha1: float, alpha2: float):
@@ -267,11 +272,12 @@ def _damped_step(J, r, params, lam, eps, w=None, c0=None, free=None):
     return torch.linalg.solve_ex(A, -g)
 
 
-def _bilinear(maps, scale, offset, uv, ch, grad: bool = True):
+def _bilinear(maps, scale, offset, uv, ch, grad: bool = True, *, framed=None):
     """Sample ``maps [C,h,w]`` at image points ``uv [B,J,2]`` of channels ``ch [J]``.
 
     Returns values ``[B,J]`` and gradients with respect to image ``(u, v)``, ``[B,J,2]`` (``None``
-    without ``grad``); zero outside the map.
+    without ``grad``); zero outside the map. ``framed``: the maps inside a one-pixel zero
+    border (``torch.nn.functional.pad(maps, (1, 1, 1, 1))``), made here when not given.
     """
     C, h, w = maps.shape
     mx = uv[..., 0] * scale[0] + offset[0]
@@ -282,15 +288,18 @@ def _bilinear(maps, scale, offset, uv, ch, grad: bool = True):
     x0f, y0f = torch.floor(mx), torch.floor(my)
     fx, fy = mx - x0f, my - y0f
     x0, y0 = x0f.long(), y0f.long()
-    flat = maps.reshape(-1)
-    chb = ch[None].expand_as(x0)
-
-    def tap(yy, xx):
-        ok = (xx >= 0) & (xx < w) & (yy >= 0) & (yy < h)
-        idx = (chb * h + yy.clamp(0, h - 1)) * w + xx.clamp(0, w - 1)
-        return torch.where(ok, flat[idx], torch.zeros((), dtype=maps.dtype))
-
-    v00, v01, v10, v11 = tap(y0, x0), tap(y0, x0 + 1), tap(y0 + 1, x0), tap(y0 + 1, x0 + 1)
+    # one gather of the four taps from the maps framed by a zero border (a tap outside the map
+    # lands on the border: zero, as before)
+    flat = (framed if framed is not None else torch.nn.functional.pad(maps, (1, 1, 1, 1))).reshape(-1)
+    w2, h2 = w + 2, h + 2
+    xi = x0.clamp(-1, w) + 1
+    yi = y0.clamp(-1, h) + 1
+    xj = (x0 + 1).clamp(-1, w) + 1
+    yj = (y0 + 1).clamp(-1, h) + 1
+    base = ch[None].expand_as(x0) * h2
+    r0, r1 = (base + yi) * w2, (base + yj) * w2
+    v = flat[torch.stack([r0 + xi, r0 + xj, r1 + xi, r1 + xj], -1)]
+    v00, v01, v10, v11 = v.unbind(-1)
     top = v00 * (1 - fx) + v01 * fx
     bot = v10 * (1 - fx) + v11 * fx
     val = top * (1 - fy) + bot * fy

@@ -257,6 +257,10 @@ def propose_pairs(
     good = _kept_fits(P_, cost, config)
     # distinct minima per pair: drop a start close to a better start of the same pair
     order = np.argsort(np.where(good, cost, np.inf), axis=1, kind="stable")
+    # the good starts come first in each row: only the first (most good per pair) columns matter
+    ng = int(good.sum(1).max()) if good.size else 0
+    S = max(ng, 1)
+    order = order[:, :S]
     Ps = np.take_along_axis(P_, order[..., None], 1)
     cs = np.take_along_axis(cost, order, 1)
     gs = np.take_along_axis(good, order, 1)

@@ -6,6 +6,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from seethrough_pgm.candidates.config import CandidateConfig
 from seethrough_pgm.candidates.fit import _wrap_period
@@ -68,6 +69,41 @@ def _explained_away(uv: np.ndarray, peaks: Sequence[np.ndarray], radius: float) 
     return strict.any(1)
 
 
+def _greedy_merge(x: np.ndarray, z: np.ndarray, th: np.ndarray, dist: float, rad: float, period: float,
+                  limit: int) -> np.ndarray:
+    """Greedy near-duplicate suppression of rows already in rank order: keep a row unless an
+    earlier kept row lies within ``dist`` on the floor and ``rad`` in azimuth (modulo
+    ``period``); at most ``limit`` rows. Returns the kept rows (ascending).
+
+    The close pairs come from a k-d tree on the floor positions, so the cost grows with the
+    number of close pairs, not with rows times survivors."""
+    n = len(x)
+    if n == 0 or limit <= 0:
+        return np.zeros(0, np.int64)
+    pairs = cKDTree(np.stack([x, z], 1)).query_pairs(dist, output_type="ndarray")
+    if len(pairs):
+        a, b = pairs[:, 0], pairs[:, 1]
+        close = (np.hypot(x[a] - x[b], z[a] - z[b]) < dist) & (np.abs(_wrap_period(th[a] - th[b], period)) < rad)
+        a, b = a[close], b[close]
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        o = np.lexsort((hi, lo))
+        lo, hi = lo[o], hi[o]
+        start = np.searchsorted(lo, np.arange(n + 1))
+    else:
+        hi = np.zeros(0, np.int64)
+        start = np.zeros(n + 1, np.int64)
+    alive = np.ones(n, bool)
+    keep = []
+    for i in range(n):
+        if not alive[i]:
+            continue
+        keep.append(i)
+        if len(keep) >= limit:
+            break
+        alive[hi[start[i]:start[i + 1]]] = False  # later rows close to a kept one
+    return np.asarray(keep, dtype=np.int64)
+
+
 def _merge(c: Candidates, config: CandidateConfig, symmetry: int = 1, peaks=None) -> Candidates:
     """Greedy near-duplicate merging by ``L`` with the per-image cap.
 
@@ -76,20 +112,9 @@ def _merge(c: Candidates, config: CandidateConfig, symmetry: int = 1, peaks=None
     if len(c) == 0:
         return c
     order = np.argsort(c.L, kind="stable")
-    x, z, th = c.x[order], c.z[order], c.theta[order]
-    alive = np.ones(len(order), bool)
-    keep = []
-    rad = math.radians(config.merge_deg)
     limit = len(order) if peaks is not None else config.max_candidates
-    while alive.any() and len(keep) < limit:
-        i = int(np.argmax(alive))
-        keep.append(i)
-        close = (np.hypot(x - x[i], z - z[i]) < config.merge_m) & (
-            np.abs(_wrap_period(th - th[i], 2 * np.pi / symmetry)) < rad
-        )
-        alive &= ~close
-        alive[i] = False
-    keep = order[np.asarray(keep, dtype=np.int64)]  # survivors, best L first
+    keep = order[_greedy_merge(c.x[order], c.z[order], c.theta[order], config.merge_m,
+                               math.radians(config.merge_deg), 2 * np.pi / symmetry, limit)]
     if peaks is not None and len(keep) > config.max_candidates:
         if config.cap_rule == "coverage":
             rk = _coverage_rank(c.keypoints_2d[keep], peaks, float(config.cap_explain_px))

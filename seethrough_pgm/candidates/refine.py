@@ -180,9 +180,11 @@ def refine_candidates(
     regw = model.reg_weights(a1, a2)
 
     def make_fun(maps):
+        framed = torch.nn.functional.pad(maps, (1, 1, 1, 1))
+
         def fun(params, rows=None, jac=True):
             uv, depth, ctx, _ = model.project_ctx(params, jac=jac)
-            val, g = _bilinear(maps, sc, of, uv, ch, grad=jac)
+            val, g = _bilinear(maps, sc, of, uv, ch, grad=jac, framed=framed)
             front = depth > 1e-6
             val = torch.where(front, val, torch.zeros_like(val))
             parts_r, parts_J = [1.0 - val], []
