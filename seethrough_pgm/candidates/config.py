@@ -89,6 +89,18 @@ class CandidateConfig:
         failing; ``None``: every problem takes all ``init_iters`` / ``refine_iters``.
     lm_lam_stop : float
         The damping above which a problem whose step failed stops (with ``lm_ftol``).
+    lm_prune_iter : int or None
+        After every this many iterations of the pair fits, a start closer than ``lm_prune_frac`` times
+        (``distinct_m``, ``distinct_deg``) to a cheaper start of its pair gives up: the starts
+        of a pair fall into few minima, and the distinct-minima test keeps one of each anyway;
+        ``None``: every start runs to the end.
+    lm_prune_frac : float
+        That distance as a fraction of the distinct-minima tolerances.
+    level_merge : float or None
+        Between refinement levels (``blur``), a candidate closer than this fraction of
+        (``merge_m``, ``merge_deg``) to one with a lower loss at that level is dropped before
+        the next (finer) level: it would lose the final merge to it; ``None``: every candidate
+        is refined at every level. Not in refits (``filter=False``).
     """
 
     alpha1: float = 1.0
@@ -124,6 +136,9 @@ class CandidateConfig:
     azimuth_equal_height_m: float = 0.05
     lm_ftol: float | None = 1e-6
     lm_lam_stop: float = 1e4
+    lm_prune_iter: int | None = 5
+    lm_prune_frac: float = 0.5
+    level_merge: float | None = 0.5
 
     def __post_init__(self) -> None:
         for f in ("alpha1", "alpha2", "max_init_rms", "distinct_m", "distinct_deg", "merge_m", "merge_deg"):
@@ -152,6 +167,12 @@ class CandidateConfig:
                 raise ValueError(f"CandidateConfig.azimuth_offsets_deg must be finite, got {self.azimuth_offsets_deg}")
         if not (math.isfinite(self.azimuth_equal_height_m) and self.azimuth_equal_height_m >= 0):
             raise ValueError(f"CandidateConfig.azimuth_equal_height_m must be finite and >= 0, got {self.azimuth_equal_height_m}")
+        if self.lm_prune_iter is not None and int(self.lm_prune_iter) < 1:
+            raise ValueError(f"CandidateConfig.lm_prune_iter must be >= 1 or None, got {self.lm_prune_iter}")
+        if not (math.isfinite(self.lm_prune_frac) and self.lm_prune_frac >= 0):
+            raise ValueError(f"CandidateConfig.lm_prune_frac must be finite and >= 0, got {self.lm_prune_frac}")
+        if self.level_merge is not None and not (math.isfinite(self.level_merge) and self.level_merge >= 0):
+            raise ValueError(f"CandidateConfig.level_merge must be finite and >= 0 or None, got {self.level_merge}")
         for f in self.depth_scales:
             if not (math.isfinite(f) and f > 0):
                 raise ValueError(f"CandidateConfig.depth_scales must be finite and > 0, got {self.depth_scales}")

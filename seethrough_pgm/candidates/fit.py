@@ -147,7 +147,7 @@ class _threads:
 
 
 def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None, *, reg=None, free=None,
-        ftol: float | None = None, lam_stop: float = math.inf):
+        ftol: float | None = None, lam_stop: float = math.inf, prune=None):
     """Batched Levenberg-Marquardt: ``fun(params, rows, jac) -> (r [b,R], J [b,R,P], valid [b])``.
 
     Minimises ``|r|^2 + |w (params - c)|^2`` (``reg = (w [P], c [P])``, optional: a diagonal
@@ -165,6 +165,10 @@ def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None,
     lowers its cost by at most ``ftol`` times the cost, or once a failed step takes ``lam``
     past ``lam_stop``; the others go on, so a batch costs what its slowest problems need.
     ``ftol=None``: every problem takes ``iters`` iterations.
+
+    ``prune = (k, drop)`` (optional): after every ``k``-th iteration, ``drop(params, cost,
+    rows) -> bool [b]`` (``rows``: the batch indices of the active problems, ``None``: all)
+    names active problems to give up; they stop there with ``cost`` inf and ``valid`` false.
     """
     P = params.shape[1]
     if reg is not None:
@@ -189,6 +193,7 @@ def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None,
     lo_b = hi_b = None
     if bounds is not None:
         lo_b, hi_b = bounds
+    done = None
     for it in range(iters):
         step, info = _damped_step(J, r, params, lam, eps, w if reg is not None else None,
                                   c0 if reg is not None else None, fr)
@@ -203,6 +208,7 @@ def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None,
         r2, J2, v2 = fun(newp, rows, not last)
         c2 = torch.where(v2, total(r2, newp), torch.full_like(cost, math.inf))
         better = ok & (c2 < cost)
+        done = None
         if ftol is not None:
             # (a first finite cost is no convergence)
             done = (better & torch.isfinite(cost) & (cost - c2 <= ftol * cost)) | (~better & (lam * 4.0 > lam_stop))
@@ -216,7 +222,13 @@ def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None,
         r = torch.where(better[:, None], r2, r)
         J = torch.where(better[:, None, None], J2, J)
         lam = torch.where(better, lam * 0.3, lam * 4.0).clamp(1e-7, 1e7)
-        if ftol is not None and bool(done.any()):
+        if prune is not None and (it + 1) % prune[0] == 0:
+            drop = torch.as_tensor(prune[1](params, cost, rows), dtype=torch.bool)
+            if bool(drop.any()):
+                cost = torch.where(drop, torch.full_like(cost, math.inf), cost)
+                valid = valid & ~drop
+                done = drop if ftol is None else done | drop
+        if (ftol is not None or prune is not None) and done is not None and bool(done.any()):
             fin = torch.nonzero(done)[:, 0]
             at = fin if rows is None else rows[fin]
             out_p[at], out_c[at], out_v[at] = params[fin], cost[fin], valid[fin]
@@ -339,6 +351,8 @@ def solve_pairs(
     _model: Any = None,
     *,
     lock: np.ndarray | None = None,
+    groups: np.ndarray | None = None,
+    period: float = 2 * math.pi,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Solve many pair problems ``L_init`` at once (batched Levenberg-Marquardt in torch).
 
@@ -353,6 +367,12 @@ def solve_pairs(
     lock : ndarray [N, 4 + k] of bool, optional
         Parameters that stay at their start (the scale of depth hypotheses, the pose of
         azimuth hypotheses).
+    groups : ndarray [N] of int, optional
+        Problems of one group (the starts of one pair) converge to few minima: with
+        ``config.lm_prune_iter``, after that many iterations a problem closer than
+        ``lm_prune_frac`` times (``distinct_m``, ``distinct_deg``) to a cheaper one of its
+        group gives up (cost inf); the distinct-minima test would drop it anyway. Azimuths are
+        compared modulo ``period``.
 
     Returns
     -------
@@ -391,14 +411,54 @@ def solve_pairs(
                 return r, None, valid
             return r, (J / W).reshape(len(params), 4, model.P), valid
 
+        prune = None
+        if groups is not None and config.lm_prune_iter is not None:
+            gg = np.asarray(groups, dtype=np.int64)[sl]
+            dist = config.lm_prune_frac * config.distinct_m
+            rad = math.radians(config.lm_prune_frac * config.distinct_deg)
+
+            def drop(params, cost, rows, gg=gg, dist=dist, rad=rad):
+                g = gg if rows is None else gg[rows.numpy()]
+                return _close_to_cheaper(params.numpy(), cost.numpy(), g, dist, rad, period)
+
+            prune = (int(config.lm_prune_iter), drop)
         with _threads(config.threads):
             p_opt, cost, valid = _lm(fun, p0[sl], config.init_iters, reg=regw, free=fr,
-                                     ftol=config.lm_ftol, lam_stop=config.lm_lam_stop)
+                                     ftol=config.lm_ftol, lam_stop=config.lm_lam_stop, prune=prune)
         out_p.append(p_opt)
         out_c.append(torch.where(valid, cost, torch.full_like(cost, math.inf)))
     if not out_p:
         return np.zeros((0, model.P)), np.zeros(0)
     return torch.cat(out_p).numpy(), torch.cat(out_c).numpy()
+
+
+def _close_to_cheaper(params: np.ndarray, cost: np.ndarray, groups: np.ndarray, dist: float, rad: float,
+                      period: float) -> np.ndarray:
+    """``[b]`` bool: problems whose floor position lies within ``dist`` and azimuth within
+    ``rad`` (modulo ``period``) of a problem of the same group with a lower cost (ties: the
+    earlier row); problems with an infinite cost are never dropped nor drop others."""
+    n = len(cost)
+    out = np.zeros(n, bool)
+    fin = np.isfinite(cost)
+    if fin.sum() < 2:
+        return out
+    idx = np.flatnonzero(fin)
+    o = idx[np.lexsort((idx, cost[idx], groups[idx]))]
+    g = groups[o]
+    first = np.r_[0, np.flatnonzero(np.diff(g)) + 1]
+    cnt = np.diff(np.r_[first, len(o)])
+    pos = np.arange(len(o)) - np.repeat(first, cnt)
+    slot = np.full((len(first), int(cnt.max())), -1, np.int64)  # [groups, members], cheapest first
+    slot[np.repeat(np.arange(len(first)), cnt), pos] = o
+    ok = slot >= 0
+    s = np.where(ok, slot, 0)
+    x, z, th = params[s, 0], params[s, 1], params[s, 2]
+    close = (np.hypot(x[:, :, None] - x[:, None], z[:, :, None] - z[:, None]) < dist) & (
+        np.abs(_wrap_period(th[:, :, None] - th[:, None], period)) < rad)
+    close &= ok[:, :, None] & ok[:, None] & np.tril(np.ones(close.shape[1:], bool), k=-1)
+    dup = close.any(-1)
+    out[slot[ok & dup]] = True
+    return out
 
 
 def _free_mask(n: int, P: int, lock=None):

@@ -250,7 +250,8 @@ def propose_pairs(
     cost = np.full(Np * S, np.inf)
     P_[act], cost[act] = solve_pairs(
         obj, camera, np.repeat(q, S, axis=0)[act], np.repeat(idx, S, axis=0)[act],
-        P_[act], config, _model=model,
+        P_[act], config, _model=model, groups=np.repeat(np.arange(Np), S)[act],
+        period=2 * np.pi / obj.azimuth_symmetry,
     )
     P_ = P_.reshape(Np, S, model.P)
     cost = cost.reshape(Np, S)

@@ -20,7 +20,7 @@ import torch
 
 from seethrough_pgm.candidates.config import CandidateConfig
 from seethrough_pgm.candidates.fit import _bilinear, _blur, _free_mask, _lm, _make, _Model, _threads
-from seethrough_pgm.candidates.rank import _merge
+from seethrough_pgm.candidates.rank import _greedy_merge, _merge
 from seethrough_pgm.candidates.record import Candidates
 from seethrough_pgm.keypoints import Heatmaps
 
@@ -79,6 +79,19 @@ def _prior_arrays(priors: Mapping[str, Any], fixed: Candidates | None, obj: Obje
         "rmax": torch.as_tensor([priors[c].max_distance for c in fixed.cls.tolist()], dtype=torch.float64),
         "pose": torch.as_tensor(np.stack([fixed.x, fixed.z, fixed.theta], -1), dtype=torch.float64),
     }
+
+
+def _level_survivors(P: np.ndarray, cost: np.ndarray, config: CandidateConfig, symmetry: int) -> np.ndarray:
+    """Rows (ascending) that go on to the next refinement level: greedily by this level's
+    cost, a candidate closer than ``level_merge`` times (``merge_m``, ``merge_deg``) to a
+    cheaper one is dropped (it would lose the final merge to it); rows of infinite cost go on."""
+    fin = np.isfinite(cost)
+    idx = np.flatnonzero(fin)
+    order = idx[np.argsort(cost[idx], kind="stable")]
+    f = float(config.level_merge)
+    kept = order[_greedy_merge(P[order, 0], P[order, 1], P[order, 2], f * config.merge_m,
+                               math.radians(f * config.merge_deg), 2 * np.pi / symmetry, len(order))]
+    return np.sort(np.concatenate([kept, np.flatnonzero(~fin)]))
 
 
 def refine_candidates(
@@ -217,37 +230,49 @@ def refine_candidates(
     levels = [_blur(maps0, float(b)) for b in config.blur] or [maps0]
     ms = config.refine_max_step
     max_step = torch.tensor([ms[0], ms[0], math.radians(ms[1]), ms[2]] + [ms[3]] * obj.n_shape, dtype=dtype)
-    outs = []
-    for lo in range(0, n, config.chunk):
-        p = p_all[lo : lo + config.chunk]
-        bounds = None
-        if config.refine_radius is not None:
-            rm, rd = config.refine_radius
-            w = torch.full((model.P,), math.inf, dtype=dtype)
-            w[0] = w[1] = rm
-            w[2] = math.radians(rd)
-            bounds = (p - w, p + w)
-        with _threads(config.threads):
-            fr = free_all[lo : lo + config.chunk]
-            if not lk[lo : lo + config.chunk].any():
-                fr = None  # every multiplier is 1 (exact)
-            for m in levels:
-                p, _, _ = _lm(make_fun(m), p, config.refine_iters, max_step=max_step, bounds=bounds,
-                              reg=regw, free=fr, ftol=config.lm_ftol, lam_stop=config.lm_lam_stop)
-        outs.append(p)
-    p = torch.cat(outs)
+    bounds_all = None
+    if config.refine_radius is not None:
+        rm, rd = config.refine_radius
+        w = torch.full((model.P,), math.inf, dtype=dtype)
+        w[0] = w[1] = rm
+        w[2] = math.radians(rd)
+        bounds_all = (p_all - w, p_all + w)
+    rows = np.arange(n)  # the candidates still refined
+    p = p_all
+    between = filter and config.level_merge is not None and len(levels) > 1
+    with _threads(config.threads):
+        for li, m in enumerate(levels):
+            outs, costs = [], []
+            for lo in range(0, len(rows), config.chunk):
+                rr = rows[lo : lo + config.chunk]
+                # every multiplier 1 where nothing is locked (exact)
+                fr = free_all[rr] if lk[rr].any() else None
+                bounds = None if bounds_all is None else (bounds_all[0][rr], bounds_all[1][rr])
+                pc, cc, _ = _lm(make_fun(m), p[lo : lo + config.chunk], config.refine_iters, max_step=max_step,
+                                bounds=bounds, reg=regw, free=fr, ftol=config.lm_ftol, lam_stop=config.lm_lam_stop)
+                outs.append(pc)
+                costs.append(cc)
+            p = torch.cat(outs)
+            if between and li < len(levels) - 1:
+                keep = _level_survivors(p.numpy(), torch.cat(costs).numpy(), config, obj.azimuth_symmetry)
+                rows, p = rows[keep], p[keep]
     L = loss(p)
     P_ = p.numpy()
     L_init, source = candidates.L_init, candidates.source
+    if len(rows) < n:
+        L_init, source, locks_r = L_init[rows], source[rows], locks[rows]
+    else:
+        locks_r = locks
     if filter and config.keep_unrefined:
         # the unrefined pair fits compete too: in crowded images the refinement of a chair seen
         # by few keypoints can walk onto a neighbour's peaks, losing its only good hypothesis
         L0 = loss(p_all)
         P_ = np.concatenate([P_, params])
         L = np.concatenate([L, L0])
-        L_init = np.concatenate([L_init, L_init])
-        source = np.concatenate([source, source])
-        locks = np.concatenate([locks, locks])
+        L_init = np.concatenate([L_init, candidates.L_init])
+        source = np.concatenate([source, candidates.source])
+        locks_r = np.concatenate([locks_r, locks])
+    locks = locks_r
     res = _make(obj, model, P_, L=L, L_init=L_init, source=source, locked=locks)
     if not filter:
         return res
