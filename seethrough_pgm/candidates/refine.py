@@ -170,19 +170,24 @@ def refine_candidates(
         d = torch.stack([ex, ez, et], -1)  # [B,F,3]
         diff = d[:, :, None, :] - pr["mean"][None]  # [B,F,nk,3]
         diff[..., 2] = torch.remainder(diff[..., 2] + math.pi, 2 * math.pi) - math.pi
-        y = torch.einsum("bfkc,fkcd->bfkd", diff, pr["chol"])  # (delta - mu)^T U
+        ch_ = pr["chol"][None]  # [1,F,nk,3,3]
+        # (delta - mu)^T U, three products summed (no batch of tiny matrix products)
+        y = diff[..., 0, None] * ch_[..., 0, :] + diff[..., 1, None] * ch_[..., 1, :] + diff[..., 2, None] * ch_[..., 2, :]
         nll = 0.5 * (y * y).sum(-1) - pr["logc"][None]
         kstar = torch.argmin(nll, dim=-1)  # [B,F]
         ysel = torch.gather(y, 2, kstar[..., None, None].expand(-1, -1, 1, 3))[:, :, 0]  # [B,F,3]
         U = pr["chol"][torch.arange(F)[None].expand(B, -1), kstar]  # [B,F,3,3]
         near = (torch.sqrt(dx * dx + dz * dz) < pr["rmax"][None]).to(dtype)
         r = sqb * ysel * near[..., None]
-        # d delta / d (x, z, theta) of the candidate
-        Dd = torch.zeros(B, F, 3, model.P, dtype=dtype)
-        Dd[..., 0, 0], Dd[..., 0, 1], Dd[..., 0, 2] = -c, s, -ez
-        Dd[..., 1, 0], Dd[..., 1, 1], Dd[..., 1, 2] = -s, -c, ex
-        Dd[..., 2, 2] = -1.0
-        Jr = sqb * near[..., None, None] * torch.einsum("bfcd,bfcp->bfdp", U, Dd)
+        # U^T d delta / d (x, z, theta): d delta / d(x, z, theta) has rows (-c, s, -ez),
+        # (-s, -c, ex), (0, 0, -1); the other parameters do not move delta
+        u0, u1, u2 = U[..., 0, :], U[..., 1, :], U[..., 2, :]  # [B,F,3] (rows c of U, over d)
+        c_, s_ = c[..., None], s[..., None]
+        j0 = -(u0 * c_ + u1 * s_)
+        j1 = u0 * s_ - u1 * c_
+        j2 = u1 * ex[..., None] - u0 * ez[..., None] - u2
+        w_ = sqb * near[..., None, None]
+        Jr = torch.cat([w_ * torch.stack([j0, j1, j2], -1), torch.zeros(B, F, 3, model.P - 3, dtype=dtype)], -1)
         return r.reshape(B, F * 3), Jr.reshape(B, F * 3, model.P)
 
     locks = candidates.locked
