@@ -99,8 +99,10 @@ class CandidateConfig:
     level_merge : float or None
         Between refinement levels (``blur``), a candidate closer than this fraction of
         (``merge_m``, ``merge_deg``) to one with a lower loss at that level is dropped before
-        the next (finer) level: it would lose the final merge to it; ``None``: every candidate
-        is refined at every level. Not in refits (``filter=False``).
+        the next (finer) level: it would lose the final merge to it; ``None`` (the default):
+        every candidate is refined at every level. Not in refits (``filter=False``). Opt-in:
+        0.5 halves the finest level's work but moved LocAng F1 on 40 test images from 0.340
+        to 0.329 (benchmarks/results/pipeline_speed/).
     """
 
     alpha1: float = 1.0
@@ -138,7 +140,7 @@ class CandidateConfig:
     lm_lam_stop: float = 1e4
     lm_prune_iter: int | None = 5
     lm_prune_frac: float = 0.5
-    level_merge: float | None = 0.5
+    level_merge: float | None = None
 
     def __post_init__(self) -> None:
         for f in ("alpha1", "alpha2", "max_init_rms", "distinct_m", "distinct_deg", "merge_m", "merge_deg"):
