@@ -8,7 +8,8 @@ image is a warm-up and is not counted. The reference run in the same process is 
 pipeline (``--no-pairwise --iterations 1``) on the same images; the table gives the median and
 the 95th percentile per stage, and the ratio of the medians. ``inference`` splits into
 ``solve`` (the MAP solver's time, summed over the rounds) and ``inference_rest`` (refits,
-unaries, graphs).
+unaries, graphs); ``total_cpu`` is the process's CPU time for the image (on a loaded machine
+wall time counts the waits for a core, CPU time does not).
 
 ``--data DIR`` times a dataset written by ``seethrough synth`` instead: the ``--n`` images with
 the most chairs (ties by index), with their own cameras (plus one warm-up image not counted).
@@ -80,6 +81,7 @@ class _Runner:
         args, st = self.args, self.st
         img, cam0 = r.image, r.annotation.camera
         tm = {}
+        cpu = time.process_time()
         t = time.perf_counter()
         if args.estimate:
             from seethrough_pgm.camera_estimation import estimate_camera
@@ -105,6 +107,7 @@ class _Runner:
             write_outputs(Path(d), img, m, cam, st.object_classes)
         tm["outputs"] = time.perf_counter() - t
         tm["total"] = sum(tm.values())
+        tm["total_cpu"] = time.process_time() - cpu
         tm["solve"] = float(sum(s.get("time_solve", 0.0) for s in m.inference["rounds"]))
         tm["inference_rest"] = tm["inference"] - tm["solve"]
         poses = [[o.pose.x, o.pose.z, o.pose.theta] for o in m.objects]

@@ -208,8 +208,8 @@ def test_pruned_starts_and_level_merge_keep_the_chairs(chair, cam):
     find the chairs the full work finds, deterministically."""
     pk, poses = _crowd(chair, cam, 12, n=8)
     hm = heatmaps_from_peaks(pk, chair.channels, cam.size, sigma=4.0, stride=4)
-    cfg = CandidateConfig(level_merge=0.5)
-    assert cfg.lm_prune_iter is not None
+    cfg = CandidateConfig(lm_prune_iter=5, level_merge=0.5)
+    assert CandidateConfig().lm_prune_iter is None and CandidateConfig().level_merge is None
     a = generate_candidates(chair, cam, pk, hm, cfg)
     b = generate_candidates(chair, cam, pk, hm, cfg)
     for f in ("x", "z", "theta", "scale", "p", "L"):

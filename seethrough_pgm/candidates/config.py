@@ -93,7 +93,10 @@ class CandidateConfig:
         After every this many iterations of the pair fits, a start closer than ``lm_prune_frac`` times
         (``distinct_m``, ``distinct_deg``) to a cheaper start of its pair gives up: the starts
         of a pair fall into few minima, and the distinct-minima test keeps one of each anyway;
-        ``None``: every start runs to the end.
+        ``None`` (the default): every start runs to the end. Opt-in: 5 takes about a sixth off
+        the stage's CPU time on crowded images, but on the first 100 test images candidate
+        recall fell from 0.8792 to 0.8778 (one chair; simulated maps 0.8925 both ways; 3, 5
+        or 10, fraction 0.25 or 0.5 alike) (benchmarks/results/pipeline_speed/).
     lm_prune_frac : float
         That distance as a fraction of the distinct-minima tolerances.
     level_merge : float or None
@@ -138,7 +141,7 @@ class CandidateConfig:
     azimuth_equal_height_m: float = 0.05
     lm_ftol: float | None = 1e-6
     lm_lam_stop: float = 1e4
-    lm_prune_iter: int | None = 5
+    lm_prune_iter: int | None = None
     lm_prune_frac: float = 0.5
     level_merge: float | None = None
 
