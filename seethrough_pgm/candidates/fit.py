@@ -111,7 +111,12 @@ class _Model:
             return J
         # shape: s (R_y b)^T D per basis vector
         E = torch.stack([D0 * c - D2 * sn, D1, D0 * sn + D2 * c], -1)  # [B,J,R,3]
-        Jp = so[..., None] * (E @ ctx["basis"])  # [B,J,R,k]
+        basis = ctx["basis"]
+        if basis.shape[0] == 1:
+            # one basis for the whole batch (every keypoint): a GEMM per keypoint, not B tiny ones
+            Jp = so[..., None] * torch.einsum("bjrc,jck->bjrk", E, basis[0])
+        else:
+            Jp = so[..., None] * (E @ basis)  # [B,J,R,k]
         return torch.cat([J, Jp], -1)
 
     def reg_weights(self, alpha1: float, alpha2: float):
@@ -142,7 +147,7 @@ class _threads:
 
 
 def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None, *, reg=None, free=None,
-        ftol: float | None = None, lam_stop: float = math.inf):
+        ftol: float | None = None, lam_stop: float = math.inf, prune=None):
     """Batched Levenberg-Marquardt: ``fun(params, rows, jac) -> (r [b,R], J [b,R,P], valid [b])``.
 
     Minimises ``|r|^2 + |w (params - c)|^2`` (``reg = (w [P], c [P])``, optional: a diagonal
@@ -160,6 +165,10 @@ def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None,
     lowers its cost by at most ``ftol`` times the cost, or once a failed step takes ``lam``
     past ``lam_stop``; the others go on, so a batch costs what its slowest problems need.
     ``ftol=None``: every problem takes ``iters`` iterations.
+
+    ``prune = (k, drop)`` (optional): after every ``k``-th iteration, ``drop(params, cost,
+    rows) -> bool [b]`` (``rows``: the batch indices of the active problems, ``None``: all)
+    names active problems to give up; they stop there with ``cost`` inf and ``valid`` false.
     """
     P = params.shape[1]
     if reg is not None:
@@ -184,20 +193,10 @@ def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None,
     lo_b = hi_b = None
     if bounds is not None:
         lo_b, hi_b = bounds
+    done = None
     for it in range(iters):
-        Jt = J.transpose(1, 2)
-        JtJ = Jt @ J
-        g = (Jt @ r[..., None])[..., 0]
-        if reg is not None:
-            wf = w if fr is None else w * fr
-            g = g + wf * (wf * (params - c0))
-            d = torch.diagonal(JtJ, dim1=1, dim2=2)
-            d.add_(wf * wf)
-        # J^T J + lam (diag(J^T J) + 1e-6 I), the damping added on the diagonal only
-        A = JtJ
-        d = torch.diagonal(A, dim1=1, dim2=2)
-        d.add_(lam[:, None] * (d + eps))
-        step, info = torch.linalg.solve_ex(A, -g)
+        step, info = _damped_step(J, r, params, lam, eps, w if reg is not None else None,
+                                  c0 if reg is not None else None, fr)
         ok = (info == 0) & torch.isfinite(step).all(-1)
         if max_step is not None:
             ratio = (step.abs() / max_step).amax(-1)
@@ -209,6 +208,7 @@ def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None,
         r2, J2, v2 = fun(newp, rows, not last)
         c2 = torch.where(v2, total(r2, newp), torch.full_like(cost, math.inf))
         better = ok & (c2 < cost)
+        done = None
         if ftol is not None:
             # (a first finite cost is no convergence)
             done = (better & torch.isfinite(cost) & (cost - c2 <= ftol * cost)) | (~better & (lam * 4.0 > lam_stop))
@@ -222,7 +222,13 @@ def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None,
         r = torch.where(better[:, None], r2, r)
         J = torch.where(better[:, None, None], J2, J)
         lam = torch.where(better, lam * 0.3, lam * 4.0).clamp(1e-7, 1e7)
-        if ftol is not None and bool(done.any()):
+        if prune is not None and (it + 1) % prune[0] == 0:
+            drop = torch.as_tensor(prune[1](params, cost, rows), dtype=torch.bool)
+            if bool(drop.any()):
+                cost = torch.where(drop, torch.full_like(cost, math.inf), cost)
+                valid = valid & ~drop
+                done = drop if ftol is None else done | drop
+        if (ftol is not None or prune is not None) and done is not None and bool(done.any()):
             fin = torch.nonzero(done)[:, 0]
             at = fin if rows is None else rows[fin]
             out_p[at], out_c[at], out_v[at] = params[fin], cost[fin], valid[fin]
@@ -241,11 +247,49 @@ def _lm(fun, params, iters: int, lam0: float = 1e-2, max_step=None, bounds=None,
     return out_p, out_c, out_v
 
 
-def _bilinear(maps, scale, offset, uv, ch, grad: bool = True):
+def _damped_step(J, r, params, lam, eps, w=None, c0=None, free=None):
+    """The Marquardt step ``-(A)^-1 g`` of :func:`_lm`, ``A = J^T J + diag(D)`` with the
+    regulariser ``w`` (columns ``free``) and the damping ``lam (diag(J^T J) + w^2 + eps)`` in
+    ``D``; ``(step [b,P], info [b])`` (info 0: solved).
+
+    With fewer residuals than parameters (``R < P``: the pair fits' 4 against 13) the
+    Woodbury identity solves ``R x R`` systems, ``A^-1 = D^-1 - D^-1 J^T (I + J D^-1 J^T)^-1 J
+    D^-1``, and ``J^T J`` is never formed; otherwise ``A`` is formed and solved directly."""
+    R, P = J.shape[1], J.shape[2]
+    g = (J * r[..., None]).sum(1)  # J^T r
+    colsq = (J * J).sum(1)  # diag(J^T J)
+    if w is not None:
+        wf = w if free is None else w * free
+        w2 = wf * wf
+        g = g + w2 * (params - c0)
+        d0 = colsq + w2
+    else:
+        w2 = None
+        d0 = colsq
+    damp = lam[:, None] * (d0 + eps)
+    if R < P:
+        D = damp if w2 is None else damp + w2
+        Di = 1.0 / D
+        JD = J * Di[:, None, :]
+        S = JD @ J.transpose(1, 2)
+        S.diagonal(dim1=1, dim2=2).add_(1.0)
+        u = (JD * g[:, None, :]).sum(-1)  # J D^-1 g
+        y, info = torch.linalg.solve_ex(S, u)
+        return Di * ((J * y[..., None]).sum(1) - g), info
+    A = J.transpose(1, 2) @ J
+    d = torch.diagonal(A, dim1=1, dim2=2)
+    if w2 is not None:
+        d.add_(w2)
+    d.add_(damp)
+    return torch.linalg.solve_ex(A, -g)
+
+
+def _bilinear(maps, scale, offset, uv, ch, grad: bool = True, *, framed=None):
     """Sample ``maps [C,h,w]`` at image points ``uv [B,J,2]`` of channels ``ch [J]``.
 
     Returns values ``[B,J]`` and gradients with respect to image ``(u, v)``, ``[B,J,2]`` (``None``
-    without ``grad``); zero outside the map.
+    without ``grad``); zero outside the map. ``framed``: the maps inside a one-pixel zero
+    border (``torch.nn.functional.pad(maps, (1, 1, 1, 1))``), made here when not given.
     """
     C, h, w = maps.shape
     mx = uv[..., 0] * scale[0] + offset[0]
@@ -256,15 +300,18 @@ def _bilinear(maps, scale, offset, uv, ch, grad: bool = True):
     x0f, y0f = torch.floor(mx), torch.floor(my)
     fx, fy = mx - x0f, my - y0f
     x0, y0 = x0f.long(), y0f.long()
-    flat = maps.reshape(-1)
-    chb = ch[None].expand_as(x0)
-
-    def tap(yy, xx):
-        ok = (xx >= 0) & (xx < w) & (yy >= 0) & (yy < h)
-        idx = (chb * h + yy.clamp(0, h - 1)) * w + xx.clamp(0, w - 1)
-        return torch.where(ok, flat[idx], torch.zeros((), dtype=maps.dtype))
-
-    v00, v01, v10, v11 = tap(y0, x0), tap(y0, x0 + 1), tap(y0 + 1, x0), tap(y0 + 1, x0 + 1)
+    # one gather of the four taps from the maps framed by a zero border (a tap outside the map
+    # lands on the border: zero, as before)
+    flat = (framed if framed is not None else torch.nn.functional.pad(maps, (1, 1, 1, 1))).reshape(-1)
+    w2, h2 = w + 2, h + 2
+    xi = x0.clamp(-1, w) + 1
+    yi = y0.clamp(-1, h) + 1
+    xj = (x0 + 1).clamp(-1, w) + 1
+    yj = (y0 + 1).clamp(-1, h) + 1
+    base = ch[None].expand_as(x0) * h2
+    r0, r1 = (base + yi) * w2, (base + yj) * w2
+    v = flat[torch.stack([r0 + xi, r0 + xj, r1 + xi, r1 + xj], -1)]
+    v00, v01, v10, v11 = v.unbind(-1)
     top = v00 * (1 - fx) + v01 * fx
     bot = v10 * (1 - fx) + v11 * fx
     val = top * (1 - fy) + bot * fy
@@ -304,6 +351,8 @@ def solve_pairs(
     _model: Any = None,
     *,
     lock: np.ndarray | None = None,
+    groups: np.ndarray | None = None,
+    period: float = 2 * math.pi,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Solve many pair problems ``L_init`` at once (batched Levenberg-Marquardt in torch).
 
@@ -318,6 +367,12 @@ def solve_pairs(
     lock : ndarray [N, 4 + k] of bool, optional
         Parameters that stay at their start (the scale of depth hypotheses, the pose of
         azimuth hypotheses).
+    groups : ndarray [N] of int, optional
+        Problems of one group (the starts of one pair) converge to few minima: with
+        ``config.lm_prune_iter``, after that many iterations a problem closer than
+        ``lm_prune_frac`` times (``distinct_m``, ``distinct_deg``) to a cheaper one of its
+        group gives up (cost inf); the distinct-minima test would drop it anyway. Azimuths are
+        compared modulo ``period``.
 
     Returns
     -------
@@ -356,14 +411,54 @@ def solve_pairs(
                 return r, None, valid
             return r, (J / W).reshape(len(params), 4, model.P), valid
 
+        prune = None
+        if groups is not None and config.lm_prune_iter is not None:
+            gg = np.asarray(groups, dtype=np.int64)[sl]
+            dist = config.lm_prune_frac * config.distinct_m
+            rad = math.radians(config.lm_prune_frac * config.distinct_deg)
+
+            def drop(params, cost, rows, gg=gg, dist=dist, rad=rad):
+                g = gg if rows is None else gg[rows.numpy()]
+                return _close_to_cheaper(params.numpy(), cost.numpy(), g, dist, rad, period)
+
+            prune = (int(config.lm_prune_iter), drop)
         with _threads(config.threads):
             p_opt, cost, valid = _lm(fun, p0[sl], config.init_iters, reg=regw, free=fr,
-                                     ftol=config.lm_ftol, lam_stop=config.lm_lam_stop)
+                                     ftol=config.lm_ftol, lam_stop=config.lm_lam_stop, prune=prune)
         out_p.append(p_opt)
         out_c.append(torch.where(valid, cost, torch.full_like(cost, math.inf)))
     if not out_p:
         return np.zeros((0, model.P)), np.zeros(0)
     return torch.cat(out_p).numpy(), torch.cat(out_c).numpy()
+
+
+def _close_to_cheaper(params: np.ndarray, cost: np.ndarray, groups: np.ndarray, dist: float, rad: float,
+                      period: float) -> np.ndarray:
+    """``[b]`` bool: problems whose floor position lies within ``dist`` and azimuth within
+    ``rad`` (modulo ``period``) of a problem of the same group with a lower cost (ties: the
+    earlier row); problems with an infinite cost are never dropped nor drop others."""
+    n = len(cost)
+    out = np.zeros(n, bool)
+    fin = np.isfinite(cost)
+    if fin.sum() < 2:
+        return out
+    idx = np.flatnonzero(fin)
+    o = idx[np.lexsort((idx, cost[idx], groups[idx]))]
+    g = groups[o]
+    first = np.r_[0, np.flatnonzero(np.diff(g)) + 1]
+    cnt = np.diff(np.r_[first, len(o)])
+    pos = np.arange(len(o)) - np.repeat(first, cnt)
+    slot = np.full((len(first), int(cnt.max())), -1, np.int64)  # [groups, members], cheapest first
+    slot[np.repeat(np.arange(len(first)), cnt), pos] = o
+    ok = slot >= 0
+    s = np.where(ok, slot, 0)
+    x, z, th = params[s, 0], params[s, 1], params[s, 2]
+    close = (np.hypot(x[:, :, None] - x[:, None], z[:, :, None] - z[:, None]) < dist) & (
+        np.abs(_wrap_period(th[:, :, None] - th[:, None], period)) < rad)
+    close &= ok[:, :, None] & ok[:, None] & np.tril(np.ones(close.shape[1:], bool), k=-1)
+    dup = close.any(-1)
+    out[slot[ok & dup]] = True
+    return out
 
 
 def _free_mask(n: int, P: int, lock=None):

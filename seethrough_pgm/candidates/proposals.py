@@ -250,13 +250,18 @@ def propose_pairs(
     cost = np.full(Np * S, np.inf)
     P_[act], cost[act] = solve_pairs(
         obj, camera, np.repeat(q, S, axis=0)[act], np.repeat(idx, S, axis=0)[act],
-        P_[act], config, _model=model,
+        P_[act], config, _model=model, groups=np.repeat(np.arange(Np), S)[act],
+        period=2 * np.pi / obj.azimuth_symmetry,
     )
     P_ = P_.reshape(Np, S, model.P)
     cost = cost.reshape(Np, S)
     good = _kept_fits(P_, cost, config)
     # distinct minima per pair: drop a start close to a better start of the same pair
     order = np.argsort(np.where(good, cost, np.inf), axis=1, kind="stable")
+    # the good starts come first in each row: only the first (most good per pair) columns matter
+    ng = int(good.sum(1).max()) if good.size else 0
+    S = max(ng, 1)
+    order = order[:, :S]
     Ps = np.take_along_axis(P_, order[..., None], 1)
     cs = np.take_along_axis(cost, order, 1)
     gs = np.take_along_axis(good, order, 1)
