@@ -32,12 +32,14 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 ROUND_TWO = "8587431"
+REFERENCE = "1f2961f"  # round three before this session's speed work
 
 CHILD = r"""
 import json, sys, time
 import numpy as np
 spec = json.loads(sys.argv[1])
 t0 = time.perf_counter()
+c0 = time.process_time()
 import solvers
 import ortools.sat.python.cp_model, scipy.optimize  # back-ends imported outside the solve
 t1 = time.perf_counter()
@@ -45,11 +47,13 @@ import pickle
 with open(spec["pickle"], "rb") as fh:  # built by the current families (round two lacks them)
     g = pickle.load(fh).compile()
 t2 = time.perf_counter()
+c2 = time.process_time()
 if spec["solver"] == "unary":
     x = g.unary_argmin(); print(json.dumps({"energy": float(g.energy(x)), "wall": 0.0, "status": "FEASIBLE", "bound": None, "trace": []})); sys.exit()
 r = solvers.solve(g, spec["solver"], **spec["params"])
+cpu = time.process_time() - c2
 tr = [[p.time, p.energy, p.bound] for p in r.trace]
-print(json.dumps({"energy": r.energy, "bound": r.bound, "status": r.status.value, "wall": r.wall_time,
+print(json.dumps({"energy": r.energy, "bound": r.bound, "status": r.status.value, "wall": r.wall_time, "cpu_s": cpu,
                   "import_s": t1 - t0, "build_s": t2 - t1, "solvers_from": solvers.__file__,
                   "trace": tr, "info": {k: v for k, v in r.info.items() if isinstance(v, (int, float, str))}}))
 """
@@ -76,13 +80,23 @@ def time_to(rec: dict, target: float) -> float | None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path)
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--reference", default=REFERENCE,
+                    help="a revision whose hybrid runs beside today's on every row (hybrid@REV)")
+    ap.add_argument("--only", nargs="+", choices=["surface", "pedigree", "chairs"],
+                    default=["surface", "pedigree", "chairs"])
+    ap.add_argument("--anchors", action=argparse.BooleanOptionalAction, default=True,
+                    help="HiGHS, CP-SAT, round two, ICM and the unary argmin rows")
     ap.add_argument("--quick", action="store_true", help="smaller instances, for a smoke run")
     a = ap.parse_args(argv)
     here = str(ROOT)
     tmp = tempfile.mkdtemp(prefix="round2_")
     subprocess.run(f"git -C {ROOT} archive {ROUND_TWO} solvers factors | tar -x -C {tmp}",
                    shell=True, check=True)
+    ref = tempfile.mkdtemp(prefix="reference_")
+    subprocess.run(f"git -C {ROOT} archive {a.reference} solvers factors | tar -x -C {ref}",
+                   shell=True, check=True)
+    rv = f"hybrid@{a.reference}"
     S, P, C = (60, 200, (300, 1000)) if a.quick else (300, 1000, (1000, 3000))
     recs = []
 
@@ -106,28 +120,36 @@ def main(argv=None) -> int:
         print(json.dumps({k: v for k, v in r.items() if k not in ("trace", "pickle")})[:300], flush=True)
         return r
 
-    for seed in a.seeds:
+    # today's hybrid and the reference's alternate, so both see the same load
+    for seed in a.seeds if "surface" in a.only else []:
         base = {"family": "surface", "size": S, "seed": seed}
         go({**base, "solver": "hybrid", "params": {"time_limit": 30}, "variant": "hybrid"})
-        go({**base, "solver": "milp", "params": {"time_limit": 60}, "variant": "milp"})
-        go({**base, "solver": "hybrid", "params": {"time_limit": 10}, "variant": f"hybrid@{ROUND_TWO}"}, tmp)
-        go({**base, "solver": "icm", "params": {}, "variant": "icm"})
-        go({**base, "solver": "unary", "params": {}, "variant": "unary argmin"})
+        go({**base, "solver": "hybrid", "params": {"time_limit": 30}, "variant": rv}, ref)
+        if a.anchors:
+            go({**base, "solver": "milp", "params": {"time_limit": 60}, "variant": "milp"})
+            go({**base, "solver": "hybrid", "params": {"time_limit": 10}, "variant": f"hybrid@{ROUND_TWO}"}, tmp)
+            go({**base, "solver": "icm", "params": {}, "variant": "icm"})
+            go({**base, "solver": "unary", "params": {}, "variant": "unary argmin"})
+    for seed in a.seeds if "pedigree" in a.only else []:
         base = {"family": "pedigree", "size": P, "seed": seed}
         go({**base, "solver": "hybrid", "params": {"time_limit": 30}, "variant": "hybrid"})
-        go({**base, "solver": "hybrid", "params": {"time_limit": 30, "dual": False},
-            "variant": "hybrid:dual=false"})
-        go({**base, "solver": "hybrid", "params": {"time_limit": 30}, "variant": f"hybrid@{ROUND_TWO}"}, tmp)
-        go({**base, "solver": "cpsat", "params": {"time_limit": 30}, "variant": "cpsat"})
-    for n in C:
+        go({**base, "solver": "hybrid", "params": {"time_limit": 30}, "variant": rv}, ref)
+        if a.anchors:
+            go({**base, "solver": "hybrid", "params": {"time_limit": 30, "dual": False},
+                "variant": "hybrid:dual=false"})
+            go({**base, "solver": "hybrid", "params": {"time_limit": 30}, "variant": f"hybrid@{ROUND_TWO}"}, tmp)
+            go({**base, "solver": "cpsat", "params": {"time_limit": 30}, "variant": "cpsat"})
+    for n in C if "chairs" in a.only else []:
         for rep in range(3):
             base = {"family": "chairs", "size": n, "seed": 0, "solver": "hybrid", "params": {},
                     "repeat": rep}
             go({**base, "variant": "hybrid"})
-            go({**base, "variant": f"hybrid@{ROUND_TWO}"}, tmp)
+            go({**base, "variant": rv}, ref)
+            if a.anchors:
+                go({**base, "variant": f"hybrid@{ROUND_TWO}"}, tmp)
     # summary
-    lines = ["| family | size | seed | variant | status | energy | bound | wall s | to 1 % s | ratio |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| family | size | seed | variant | status | energy | bound | wall s | cpu s | to 1 % s | ratio |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     keyed: dict = {}
     for r in recs:
         keyed.setdefault((r["family"], r["size"], r["seed"]), []).append(r)
@@ -140,6 +162,7 @@ def main(argv=None) -> int:
             by.setdefault(r["variant"], []).append(r)
         for v, rr in by.items():
             wall = statistics.median(r.get("wall", float("nan")) for r in rr)
+            cpu = statistics.median(r.get("cpu_s", float("nan")) for r in rr)
             r0 = rr[0]
             ts = [time_to(r, opt * 1.01 if opt > 0 else opt + 0.01 * abs(opt)) for r in rr]
             t1 = statistics.median(ts) if all(t is not None for t in ts) else None
@@ -151,7 +174,7 @@ def main(argv=None) -> int:
                 ratio = f"energy {r0['energy'] / opt:.3f}x optimum"
             lines.append(
                 f"| {fam} | {size} | {seed} | {v} | {r0.get('status')} | {r0.get('energy', float('nan')):.4f} | "
-                f"{'' if r0.get('bound') is None else format(r0['bound'], '.4f')} | {wall:.3f} | "
+                f"{'' if r0.get('bound') is None else format(r0['bound'], '.4f')} | {wall:.3f} | {cpu:.3f} | "
                 f"{'' if t1 is None else format(t1, '.3f')} | {ratio} |"
             )
     text = "\n".join(lines)

@@ -149,6 +149,11 @@ class Hybrid(Solver):
         General graphs too wide to eliminate whole: first eliminate, one after another, the
         variables with at most this many neighbours (:func:`solvers.reduce.eliminate_low_degree`:
         pedigree leaves, chains, trees hanging off a core); 0: none.
+    restricted_states, restricted_at : int, tuple of int
+        After the SRMP sweeps in ``restricted_at`` (multiples of 10), a primal labeling from
+        the LP restricted to each variable's ``restricted_states`` states of least per-label
+        dual bound (multi-label higher-order models, the ``highs_higher_order`` route); 0:
+        none. A heuristic for the anytime labeling; the proof is unchanged.
     highs_higher_order : bool
         A wide component with more than 2 states, factors of arity >= 3 and no hard
         constraint beyond forbidden single states goes to HiGHS (``milp``, on the model with
@@ -179,7 +184,11 @@ class Hybrid(Solver):
         dual_sweeps: int = 100,
         low_degree: int = 3,
         highs_higher_order: bool = True,
+        restricted_states: int = 2,
+        restricted_at: tuple = (20,),
     ):
+        self.restricted_states = restricted_states
+        self.restricted_at = tuple(int(k) for k in restricted_at)
         self.highs_higher_order = highs_higher_order
         self.low_degree = low_degree
         self.dual = dual
@@ -352,6 +361,35 @@ class Hybrid(Solver):
         ab = absorb_pairwise(sub)
         return sub if ab is None else ab.compile()
 
+    def _restricted_primal(self, graph, dp, phi, b, x, engine, inner, run):
+        """A primal labeling from the LP over each variable's ``restricted_states`` states of
+        least dual per-label bound (and the best labeling's): on multi-label higher-order
+        models that LP is ~40x smaller than the whole one and, the LP being nearly tight,
+        its labeling is near the optimum long before SRMP's decodings are. A heuristic only:
+        the proof is left to the exact route. ``x`` when it does not apply."""
+        from .mplp import label_bounds
+        from .milp import lp_certificate
+        from .reduce import restrict
+
+        k = int(self.restricted_states)
+        if k <= 0 or k >= graph.max_states or self._highs_model(graph) is None:
+            return x
+        lb = np.where(graph.state_mask, label_bounds(dp, phi, b), np.inf)
+        top = np.argsort(lb, axis=1, kind="stable")[:, :k]
+        alive = np.zeros_like(graph.state_mask)
+        np.put_along_axis(alive, top, True, axis=1)
+        alive[np.arange(graph.n_variables), x] = True
+        R = restrict(graph, alive & graph.state_mask)
+        if R.infeasible or not len(R.free):
+            return x
+        ab = self._highs_model(R.graph.compile())
+        if ab is None:
+            return x
+        cert = lp_certificate(ab, time_limit=_left(run))
+        if cert.labels is None:
+            return x
+        return engine.run(R.lift(cert.labels), 20, inner)[0]
+
     def _cpsat_params(self) -> dict:
         """Extra parameters of the CP-SAT components (its work limit, where set)."""
         if self.cpsat_deterministic_time is None:
@@ -427,18 +465,28 @@ class Hybrid(Solver):
 
         rng = np.random.default_rng(self.seed)
 
+        seen: set = set()
+        pairs = _scope_pairs(graph)
+
         def polish(phi):
             # the belief argmin and sequential decodings in the classes' order, reversed and
-            # one seeded random order (they differ a lot after ICM), each polished by ICM
+            # one seeded random order (they differ a lot after ICM), each polished by ICM;
+            # a decoding polished before is not polished again (late sweeps repeat them)
             nc = len(dp.__dict__["_plan"].classes) if "_plan" in dp.__dict__ else 0
-            consider(engine.run(decode(dp, phi), 20, inner)[0])
-            for order in (None, np.arange(nc)[::-1], rng.permutation(nc)):
-                consider(engine.run(decode_sequential(dp, phi, order=order), 20, inner)[0])
+            decs = [decode(dp, phi)]
+            decs += [decode_sequential(dp, phi, order=o) for o in (None, np.arange(nc)[::-1], rng.permutation(nc))]
+            for y in decs:
+                key = np.asarray(y, dtype=np.int8 if graph.max_states < 128 else np.int64).tobytes()
+                if key not in seen:
+                    seen.add(key)
+                    consider(engine.run(y, 20, inner)[0])
 
         def on_sweep(phi, b, k):
             hist.append(b)
             if k % every == 0 or k == 1:
                 polish(phi)
+                if k in self.restricted_at:
+                    consider(self._restricted_primal(graph, dp, phi, b, best["x"], engine, inner, run))
                 run.report(best["x"], bound=b)
             else:
                 run.report(bound=b)
@@ -448,11 +496,15 @@ class Hybrid(Solver):
             # stop when proven, when the last 20 sweeps closed less than 2% of the gap, or when
             # the states the bound prunes grew by less than 2 points over the last 20 sweeps
             # (the exact route then does the work: more sweeps would only delay it)
+            # or when the states left alive make a residual narrow enough to eliminate
             stalled = k > 20 and hist[-1] - hist[-21] < 0.02 * (e - hist[-1])
-            if k % 20 == 0 and k >= 40 and not stalled:
+            if k % 10 == 0 and k >= 20 and not stalled:
                 alive = (label_bounds(dp, phi, b) <= e + tol(e)) & graph.state_mask
-                pruned.append(1.0 - alive.sum() / max(int(graph.state_mask.sum()), 1))
-                stalled = len(pruned) >= 2 and pruned[-1] - pruned[-2] < 0.02
+                alive[np.arange(graph.n_variables), best["x"]] = True
+                if k % 20 == 0 and k >= 40:
+                    pruned.append(1.0 - alive.sum() / max(int(graph.state_mask.sum()), 1))
+                    stalled = len(pruned) >= 2 and pruned[-1] - pruned[-2] < 0.02
+                stalled = stalled or _narrow_alive(pairs, alive.sum(axis=1), self.max_width)
             return b >= e - tol(e) or stalled
 
         phi, b, sweeps, _ = run_srmp(dp, run, max_sweeps=self.dual_sweeps, on_sweep=on_sweep,
@@ -619,6 +671,27 @@ def _narrow(graph: CompiledGraph, max_width: int, max_table: int = 2**22) -> boo
     if int(graph.max_states) ** (width + 1) <= max_table:
         return True
     return _largest_table(graph.n_variables, pairs.tolist(), order, graph.n_states) <= max_table
+
+
+def _narrow_alive(pairs: np.ndarray, counts: np.ndarray, max_width: int, max_table: int = 2**22) -> bool:
+    """Whether the variables of more than one alive state (``counts``), linked by ``pairs``,
+    eliminate within ``max_width`` and ``max_table`` entries (the restricted residual's test,
+    without building it)."""
+    from .elimination import _largest_table
+
+    free = counts > 1
+    pos = np.cumsum(free) - 1
+    keep = free[pairs[:, 0]] & free[pairs[:, 1]] if len(pairs) else np.zeros(0, bool)
+    sub = pos[pairs[keep]] if keep.any() else np.zeros((0, 2), np.int64)
+    nf = int(free.sum())
+    try:
+        order, width = elimination_order(nf, sub, max_width)
+    except TooWide:
+        return False
+    ns = counts[free]
+    if nf == 0 or int(ns.max()) ** (width + 1) <= max_table:
+        return True
+    return _largest_table(nf, sub.tolist(), order, ns) <= max_table
 
 
 def _scope_pairs(c: CompiledGraph) -> np.ndarray:

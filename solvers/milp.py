@@ -332,7 +332,11 @@ def lp_certificate(graph: FactorGraph | CompiledGraph, *, time_limit: float | No
     dn = ~eq & np.isfinite(lo)
     A_ub = sps.vstack([A[up], -A[dn]]).tocsr() if (up.any() or dn.any()) else None
     b_ub = np.concatenate([hi[up], -lo[dn]]) if A_ub is not None else None
-    opts = {} if time_limit is None else {"time_limit": max(float(time_limit), 1e-3)}
+    # presolve off: on these programs (marginalisation rows only) HiGHS's presolve costs
+    # more than it saves, 3-4x the dual simplex alone (surface labelling, 200k columns)
+    opts = {"presolve": False}
+    if time_limit is not None:
+        opts["time_limit"] = max(float(time_limit), 1e-3)
     res = linprog(lp.c, A_eq=A[eq] if eq.any() else None, b_eq=lo[eq] if eq.any() else None,
                   A_ub=A_ub, b_ub=b_ub, bounds=(0.0, 1.0), method="highs-ds", options=opts)
     if res.status != 0 or res.x is None:
