@@ -9,6 +9,8 @@ exact method for its shape.
    * ``elimination`` (min-sum variable elimination) when its greedy elimination width is at
      most ``max_width``: geometric components have width ~8-14, so this is the usual case and
      costs milliseconds;
+   * else, for dense keep / drop components (exclusions only, few attractive pairs), the
+     branch and bound of :mod:`solvers.selection` within a node limit;
    * else HiGHS (``milp``) when it has at most ``milp_max_size`` variables and ``milp`` is
      registered, else CP-SAT with the tuned parameters (1 worker, ``linearization_level=2``)
      and a hint from tabu search.
@@ -33,6 +35,7 @@ from .local_search import icm_arrays, tabu_arrays
 from .pairwise import pairwise_problem, penalised
 from .qpbo import complete, probe, reduce_by_roof_duality
 from .qpbo_kernel import component_members, components
+from .selection import selection_applies, selection_bnb
 
 __all__ = ["Hybrid", "solve_binary_component"]
 
@@ -53,7 +56,8 @@ def _component_tables(u, e, t, hv, hs):
     return facs
 
 
-def solve_binary_component(u, e, t, hv, hs, *, max_width, milp_max_size, time_limit, seed, cpsat_params=None):
+def solve_binary_component(u, e, t, hv, hs, *, max_width, milp_max_size, time_limit, seed, cpsat_params=None,
+                           selection_node_limit=10_000, out_of_time=None):
     """Exact minimum of one binary pairwise component.
 
     Returns ``(labels, bound, status, method)``; ``bound`` excludes the component's constant.
@@ -69,6 +73,12 @@ def solve_binary_component(u, e, t, hv, hs, *, max_width, milp_max_size, time_li
         return x, val, Status.OPTIMAL, "elimination"
     except TooWide:
         pass
+    if selection_node_limit and selection_applies(u, e, t, hv, hs):
+        # dense keep / drop components (crowded images): own branch and bound, a work limit
+        xs, val, proven, _ = selection_bnb(u, e, t, hv, hs, node_limit=selection_node_limit,
+                                           out_of_time=out_of_time)
+        if proven:
+            return xs, val, Status.OPTIMAL, "selection"
     g = FactorGraph()
     v = g.add_variables(m, 2)
     g.add_unaries(v, u)
@@ -149,6 +159,12 @@ class Hybrid(Solver):
         General graphs too wide to eliminate whole: first eliminate, one after another, the
         variables with at most this many neighbours (:func:`solvers.reduce.eliminate_low_degree`:
         pedigree leaves, chains, trees hanging off a core); 0: none.
+    selection_nodes : int
+        Binary components too wide to eliminate that are keep / drop selections (at most 400
+        variables, exclusions only, few attractive pairs) first go to the branch and bound of
+        :mod:`solvers.selection` with this node limit (a work limit: past it, HiGHS or
+        CP-SAT as before); 0: never. On crowded images' round 1 it proves the ~130-variable
+        component several times faster than CP-SAT.
     restricted_states, restricted_at : int, tuple of int
         After the SRMP sweeps in ``restricted_at`` (multiples of 10), a primal labeling from
         the LP restricted to each variable's ``restricted_states`` states of least per-label
@@ -184,9 +200,11 @@ class Hybrid(Solver):
         dual_sweeps: int = 100,
         low_degree: int = 3,
         highs_higher_order: bool = True,
+        selection_nodes: int = 10_000,
         restricted_states: int = 2,
         restricted_at: tuple = (20,),
     ):
+        self.selection_nodes = selection_nodes
         self.restricted_states = restricted_states
         self.restricted_at = tuple(int(k) for k in restricted_at)
         self.highs_higher_order = highs_higher_order
@@ -290,7 +308,8 @@ class Hybrid(Solver):
                 xc, b, st, meth = solve_binary_component(
                     cu, ce, ct, chv, chs, max_width=self.max_width,
                     milp_max_size=self.milp_max_size, time_limit=_left(run), seed=self.seed,
-                    cpsat_params=self._cpsat_params(),
+                    cpsat_params=self._cpsat_params(), selection_node_limit=self.selection_nodes,
+                    out_of_time=run.out_of_time,
                 )
             done[c] = (xc, b, st, meth)
             x[idx[nodes]] = xc
@@ -309,7 +328,8 @@ class Hybrid(Solver):
                     done[c] = solve_binary_component(
                         cu, ce, ct, chv, chs, max_width=self.max_width,
                         milp_max_size=self.milp_max_size, time_limit=_left(run), seed=self.seed,
-                        cpsat_params=self._cpsat_params(),
+                        cpsat_params=self._cpsat_params(), selection_node_limit=self.selection_nodes,
+                        out_of_time=run.out_of_time,
                     )
                 x[idx[order[starts[c] : starts[c + 1]]]] = done[c][0]
             info["worker_components"] = len(got)
@@ -504,7 +524,10 @@ class Hybrid(Solver):
                 if k % 20 == 0 and k >= 40:
                     pruned.append(1.0 - alive.sum() / max(int(graph.state_mask.sum()), 1))
                     stalled = len(pruned) >= 2 and pruned[-1] - pruned[-2] < 0.02
-                stalled = stalled or _narrow_alive(pairs, alive.sum(axis=1), self.max_width)
+                cnt = alive.sum(axis=1)
+                # the whole graph is known not to be narrow: the test only once states go
+                if not stalled and int(cnt.sum()) < int(graph.state_mask.sum()):
+                    stalled = _narrow_alive(pairs, cnt, self.max_width)
             return b >= e - tol(e) or stalled
 
         phi, b, sweeps, _ = run_srmp(dp, run, max_sweeps=self.dual_sweeps, on_sweep=on_sweep,

@@ -1,7 +1,8 @@
 """The conformance suite every registered solver passes: :func:`check_solver`, :func:`run_conformance`.
 
 The graphs come from one seeded generator, :func:`conformance_graph`: 1-8 variables of 2-4
-states, unary and pairwise tables, factors of arity 3 and 4, hard exclusions, forbidden
+states, unary and pairwise tables, compact pairwise tables (Potts, truncated linear and
+quadratic, sparse), factors of arity 3 and 4, hard exclusions, forbidden
 assignments (arity 1-3) and at-most-one groups, about 1 graph in 7 infeasible (some by
 construction, some by chance). :func:`check_solver` draws seeds with hypothesis for one
 solver; :func:`run_conformance` (``python -m solvers.testing --graphs 600``) runs a fixed
@@ -91,7 +92,8 @@ def conformance_graph(
     1..``max_n`` variables (2 states, or 2-4 states each unless ``binary_only``); unaries;
     pairwise tables (submodular ones now and then on binary graphs); up to 2 factors of
     arity 3 or 4 (within ``max_arity``); with ``hard``: exclusions, forbidden assignments of
-    arity 1-3 (<= 2 for pairwise scopes) and at-most-one groups; one graph in 10 is made
+    arity 1-3 (<= 2 for pairwise scopes) and at-most-one groups; in half the graphs 1-3
+    compact pairwise tables (Potts, truncated linear / quadratic, sparse); one graph in 10 is made
     infeasible on purpose by one of four constructions (every state of a variable forbidden,
     every joint state of a pair forbidden, the same by exclusions alone, at-most-one against
     forced literals), so with those random constraints make infeasible about 1 in 7 is
@@ -133,6 +135,8 @@ def conformance_graph(
                 break
             sc = rng.choice(n, a, replace=False)
             g.add_factor(sc, rng.normal(0.0, scale, size=tuple(int(k) for k in ns[sc])))
+    if n >= 2 and top_arity >= 2:
+        _add_compact(g, np.random.default_rng([int(seed), 16]), ns, n, scale)
     if not hard:
         return g
     # random hard constraints (may make the graph infeasible by chance)
@@ -154,6 +158,30 @@ def conformance_graph(
     if rng.random() < 1 / 10:
         _make_infeasible(g, rng, ns, n)
     return g
+
+
+def _add_compact(g: FactorGraph, rng, ns, n: int, scale: float) -> None:
+    """Half the graphs get 1-3 compact pairwise tables (Potts, truncated linear / quadratic,
+    sparse), stored by parameter: every solver meets them (from their own stream, so the
+    graph's other factors and its feasibility are those of the seed without them)."""
+    if rng.random() >= 0.5:
+        return
+    for _ in range(int(rng.integers(1, 4))):
+        e = [[int(x) for x in rng.choice(n, 2, replace=False)]]
+        kind = int(rng.integers(0, 4))
+        trunc = float(rng.choice([1.0, 2.0, np.inf]))
+        if kind == 0:
+            g.add_potts(e, float(rng.normal(0.0, scale)))
+        elif kind == 1:
+            g.add_truncated_linear(e, float(abs(rng.normal(0.0, scale))), trunc)
+        elif kind == 2:
+            g.add_truncated_quadratic(e, float(abs(rng.normal(0.0, scale))), trunc)
+        else:
+            a, b = e[0]
+            m = int(rng.integers(1, 4))
+            st = np.stack([rng.integers(0, ns[a], m), rng.integers(0, ns[b], m)], axis=1)
+            st = np.unique(st, axis=0)
+            g.add_sparse_pairwise(e, float(rng.normal(0.0, scale)), st, rng.normal(0.0, scale, len(st)))
 
 
 def _make_infeasible(g: FactorGraph, rng, ns, n: int) -> None:
