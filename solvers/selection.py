@@ -1,8 +1,8 @@
 """Exact branch and bound for dense binary selection components (keep / drop variables).
 
-The components the pipeline's crowded images leave after roof duality are nearly complete
-graphs (~130 candidates, every pair either a positive both-kept cost or an exclusion): far too
-wide to eliminate, and CP-SAT's LP bound is weak on them. Written as
+The components the pipeline's crowded images leave after roof duality can be nearly complete
+graphs (~130 candidates, most pairs either a positive both-kept cost or an exclusion): far
+too wide to eliminate, and CP-SAT's LP bound is weak on them (test image 00151: 7 s). Written as
 ``E(x) = c + sum_i a_i x_i + sum_{i<j} w_ij x_i x_j`` (exact for any binary pairwise energy;
 an exclusion of ``(1, 1)`` is ``w_ij = +inf``), the search includes or drops the candidate of
 least marginal cost given the kept ones. The bound on what the candidates ``C`` left can still
@@ -41,14 +41,25 @@ def _multilinear(u, e, t, hv, hs):
     return const, a, W
 
 
-def selection_applies(u, e, t, hv, hs, *, max_size: int = 400, max_negative: float = 0.1) -> bool:
+def selection_applies(u, e, t, hv, hs, *, max_size: int = 400, max_negative: float = 0.1,
+                      min_density: float = 0.7) -> bool:
     """Whether a binary component suits :func:`selection_bnb`: at most ``max_size``
-    variables, hard constraints only ``(1, 1)`` exclusions between two variables, and at most
-    a ``max_negative`` share of negative pair costs (attractive pairs weaken the bound)."""
+    variables, hard constraints only ``(1, 1)`` exclusions between two variables, at most a
+    ``max_negative`` share of negative pair costs (attractive pairs weaken the bound), and at
+    least a ``min_density`` share of all pairs linked (the pair term of the bound counts the
+    smallest pair costs, so it is tight only where nearly every pair interacts; on sparser
+    components CP-SAT's LP bound wins)."""
     m = len(u)
     if m < 2 or m > max_size:
         return False
     if len(hv) and (np.any(hv[:, 0] == hv[:, 1]) or np.any(hs != 1)):
+        return False
+    links = np.concatenate([np.asarray(e).reshape(-1, 2), np.asarray(hv).reshape(-1, 2)])
+    if not len(links):
+        return False
+    links = np.sort(links, axis=1)
+    linked = len(np.unique(links[:, 0] * m + links[:, 1]))
+    if linked < min_density * m * (m - 1) / 2:
         return False
     if not len(e):
         return True

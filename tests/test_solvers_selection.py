@@ -57,12 +57,13 @@ def test_selection_applies_only_to_exclusion_selections():
     rng = np.random.default_rng(1)
     u, e, t, hv, hs = _random(rng, 6)
     t[:, 1, 1] = np.abs(t[:, 1, 1]) + np.abs(t[:, 1, 0]) + np.abs(t[:, 0, 1]) + np.abs(t[:, 0, 0])
-    assert selection_applies(u, e, t, hv, hs)
+    assert selection_applies(u, e, t, hv, hs, min_density=0.0)
+    assert not selection_applies(u, e, t, hv, hs, min_density=1.01)
     hs2 = hs.copy()
     if len(hs2):
         hs2[0] = [0, 1]
-        assert not selection_applies(u, e, t, hv, hs2)
-    assert not selection_applies(u, e, -t, hv, hs, max_negative=0.0)
+        assert not selection_applies(u, e, t, hv, hs2, min_density=0.0)
+    assert not selection_applies(u, e, -t, hv, hs, max_negative=0.0, min_density=0.0)
 
 
 def test_hybrid_proves_a_dense_selection_with_it():
@@ -74,7 +75,7 @@ def test_hybrid_proves_a_dense_selection_with_it():
     v = g.add_variables(n, 2)
     g.add_unaries(v, np.stack([np.zeros(n), rng.uniform(-4.0, -0.5, n)], axis=1))
     pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)])
-    hard = rng.random(len(pairs)) < 0.25
+    hard = rng.random(len(pairs)) < 0.25  # every pair linked: density 1
     t = np.zeros((int((~hard).sum()), 2, 2))
     t[:, 1, 1] = rng.uniform(0.5, 2.0, len(t))
     g.add_pairwise(pairs[~hard], t)
