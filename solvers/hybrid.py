@@ -486,6 +486,7 @@ class Hybrid(Solver):
         rng = np.random.default_rng(self.seed)
 
         seen: set = set()
+        narrow_seen: dict = {}
         pairs = _scope_pairs(graph)
 
         def polish(phi):
@@ -527,7 +528,10 @@ class Hybrid(Solver):
                 cnt = alive.sum(axis=1)
                 # the whole graph is known not to be narrow: the test only once states go
                 if not stalled and int(cnt.sum()) < int(graph.state_mask.sum()):
-                    stalled = _narrow_alive(pairs, cnt, self.max_width)
+                    key = cnt.tobytes()  # the same alive counts: the same answer
+                    if key not in narrow_seen:
+                        narrow_seen[key] = _narrow_alive(pairs, cnt, self.max_width)
+                    stalled = narrow_seen[key]
             return b >= e - tol(e) or stalled
 
         phi, b, sweeps, _ = run_srmp(dp, run, max_sweeps=self.dual_sweeps, on_sweep=on_sweep,
