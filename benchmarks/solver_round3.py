@@ -17,6 +17,12 @@ after another, so all share the machine's load of the moment. Rows:
 - ``chairs`` N=1000 and 3000 (``solvers.families.chairs``): ``hybrid`` now and round two's
   ``hybrid`` (the solvers of commit 8587431, unpacked by ``git archive`` into a temporary
   directory), 3 repeats each (median).
+
+Every family also runs ``hybrid@REF`` (``--reference``, default 1f2961f: round three before
+the speed work) right after today's ``hybrid``, so the two share the load. ``cpu_s`` is the
+solving process's CPU time (``time.process_time``, the solve only; HiGHS' ``milp`` runs in a
+child process, so its CPU time is not counted there). ``--only`` picks families, and
+``--no-anchors`` keeps only today's and the reference's hybrid.
 """
 
 from __future__ import annotations
