@@ -9,6 +9,8 @@ exact method for its shape.
    * ``elimination`` (min-sum variable elimination) when its greedy elimination width is at
      most ``max_width``: geometric components have width ~8-14, so this is the usual case and
      costs milliseconds;
+   * else, for dense keep / drop components (exclusions only, few attractive pairs), the
+     branch and bound of :mod:`solvers.selection` within a node limit;
    * else HiGHS (``milp``) when it has at most ``milp_max_size`` variables and ``milp`` is
      registered, else CP-SAT with the tuned parameters (1 worker, ``linearization_level=2``)
      and a hint from tabu search.
@@ -33,6 +35,7 @@ from .local_search import icm_arrays, tabu_arrays
 from .pairwise import pairwise_problem, penalised
 from .qpbo import complete, probe, reduce_by_roof_duality
 from .qpbo_kernel import component_members, components
+from .selection import selection_applies, selection_bnb
 
 __all__ = ["Hybrid", "solve_binary_component"]
 
@@ -53,7 +56,8 @@ def _component_tables(u, e, t, hv, hs):
     return facs
 
 
-def solve_binary_component(u, e, t, hv, hs, *, max_width, milp_max_size, time_limit, seed, cpsat_params=None):
+def solve_binary_component(u, e, t, hv, hs, *, max_width, milp_max_size, time_limit, seed, cpsat_params=None,
+                           selection_node_limit=10_000, out_of_time=None):
     """Exact minimum of one binary pairwise component.
 
     Returns ``(labels, bound, status, method)``; ``bound`` excludes the component's constant.
@@ -69,6 +73,12 @@ def solve_binary_component(u, e, t, hv, hs, *, max_width, milp_max_size, time_li
         return x, val, Status.OPTIMAL, "elimination"
     except TooWide:
         pass
+    if selection_node_limit and selection_applies(u, e, t, hv, hs):
+        # dense keep / drop components (crowded images): own branch and bound, a work limit
+        xs, val, proven, _ = selection_bnb(u, e, t, hv, hs, node_limit=selection_node_limit,
+                                           out_of_time=out_of_time)
+        if proven:
+            return xs, val, Status.OPTIMAL, "selection"
     g = FactorGraph()
     v = g.add_variables(m, 2)
     g.add_unaries(v, u)
@@ -149,6 +159,17 @@ class Hybrid(Solver):
         General graphs too wide to eliminate whole: first eliminate, one after another, the
         variables with at most this many neighbours (:func:`solvers.reduce.eliminate_low_degree`:
         pedigree leaves, chains, trees hanging off a core); 0: none.
+    selection_nodes : int
+        Binary components too wide to eliminate that are keep / drop selections (at most 400
+        variables, exclusions only, few attractive pairs) first go to the branch and bound of
+        :mod:`solvers.selection` with this node limit (a work limit: past it, HiGHS or
+        CP-SAT as before); 0: never. On crowded images' round 1 it proves the ~130-variable
+        component several times faster than CP-SAT.
+    restricted_states, restricted_at : int, tuple of int
+        After the SRMP sweeps in ``restricted_at`` (multiples of 10), a primal labeling from
+        the LP restricted to each variable's ``restricted_states`` states of least per-label
+        dual bound (multi-label higher-order models, the ``highs_higher_order`` route); 0:
+        none. A heuristic for the anytime labeling; the proof is unchanged.
     highs_higher_order : bool
         A wide component with more than 2 states, factors of arity >= 3 and no hard
         constraint beyond forbidden single states goes to HiGHS (``milp``, on the model with
@@ -179,7 +200,13 @@ class Hybrid(Solver):
         dual_sweeps: int = 100,
         low_degree: int = 3,
         highs_higher_order: bool = True,
+        selection_nodes: int = 10_000,
+        restricted_states: int = 2,
+        restricted_at: tuple = (20,),
     ):
+        self.selection_nodes = selection_nodes
+        self.restricted_states = restricted_states
+        self.restricted_at = tuple(int(k) for k in restricted_at)
         self.highs_higher_order = highs_higher_order
         self.low_degree = low_degree
         self.dual = dual
@@ -281,7 +308,8 @@ class Hybrid(Solver):
                 xc, b, st, meth = solve_binary_component(
                     cu, ce, ct, chv, chs, max_width=self.max_width,
                     milp_max_size=self.milp_max_size, time_limit=_left(run), seed=self.seed,
-                    cpsat_params=self._cpsat_params(),
+                    cpsat_params=self._cpsat_params(), selection_node_limit=self.selection_nodes,
+                    out_of_time=run.out_of_time,
                 )
             done[c] = (xc, b, st, meth)
             x[idx[nodes]] = xc
@@ -300,7 +328,8 @@ class Hybrid(Solver):
                     done[c] = solve_binary_component(
                         cu, ce, ct, chv, chs, max_width=self.max_width,
                         milp_max_size=self.milp_max_size, time_limit=_left(run), seed=self.seed,
-                        cpsat_params=self._cpsat_params(),
+                        cpsat_params=self._cpsat_params(), selection_node_limit=self.selection_nodes,
+                        out_of_time=run.out_of_time,
                     )
                 x[idx[order[starts[c] : starts[c + 1]]]] = done[c][0]
             info["worker_components"] = len(got)
@@ -351,6 +380,35 @@ class Hybrid(Solver):
 
         ab = absorb_pairwise(sub)
         return sub if ab is None else ab.compile()
+
+    def _restricted_primal(self, graph, dp, phi, b, x, engine, inner, run):
+        """A primal labeling from the LP over each variable's ``restricted_states`` states of
+        least dual per-label bound (and the best labeling's): on multi-label higher-order
+        models that LP is ~40x smaller than the whole one and, the LP being nearly tight,
+        its labeling is near the optimum long before SRMP's decodings are. A heuristic only:
+        the proof is left to the exact route. ``x`` when it does not apply."""
+        from .mplp import label_bounds
+        from .milp import lp_certificate
+        from .reduce import restrict
+
+        k = int(self.restricted_states)
+        if k <= 0 or k >= graph.max_states or self._highs_model(graph) is None:
+            return x
+        lb = np.where(graph.state_mask, label_bounds(dp, phi, b), np.inf)
+        top = np.argsort(lb, axis=1, kind="stable")[:, :k]
+        alive = np.zeros_like(graph.state_mask)
+        np.put_along_axis(alive, top, True, axis=1)
+        alive[np.arange(graph.n_variables), x] = True
+        R = restrict(graph, alive & graph.state_mask)
+        if R.infeasible or not len(R.free):
+            return x
+        ab = self._highs_model(R.graph.compile())
+        if ab is None:
+            return x
+        cert = lp_certificate(ab, time_limit=_left(run))
+        if cert.labels is None:
+            return x
+        return engine.run(R.lift(cert.labels), 20, inner)[0]
 
     def _cpsat_params(self) -> dict:
         """Extra parameters of the CP-SAT components (its work limit, where set)."""
@@ -427,18 +485,29 @@ class Hybrid(Solver):
 
         rng = np.random.default_rng(self.seed)
 
+        seen: set = set()
+        narrow_seen: dict = {}
+        pairs = _scope_pairs(graph)
+
         def polish(phi):
             # the belief argmin and sequential decodings in the classes' order, reversed and
-            # one seeded random order (they differ a lot after ICM), each polished by ICM
+            # one seeded random order (they differ a lot after ICM), each polished by ICM;
+            # a decoding polished before is not polished again (late sweeps repeat them)
             nc = len(dp.__dict__["_plan"].classes) if "_plan" in dp.__dict__ else 0
-            consider(engine.run(decode(dp, phi), 20, inner)[0])
-            for order in (None, np.arange(nc)[::-1], rng.permutation(nc)):
-                consider(engine.run(decode_sequential(dp, phi, order=order), 20, inner)[0])
+            decs = [decode(dp, phi)]
+            decs += [decode_sequential(dp, phi, order=o) for o in (None, np.arange(nc)[::-1], rng.permutation(nc))]
+            for y in decs:
+                key = np.asarray(y, dtype=np.int8 if graph.max_states < 128 else np.int64).tobytes()
+                if key not in seen:
+                    seen.add(key)
+                    consider(engine.run(y, 20, inner)[0])
 
         def on_sweep(phi, b, k):
             hist.append(b)
             if k % every == 0 or k == 1:
                 polish(phi)
+                if k in self.restricted_at:
+                    consider(self._restricted_primal(graph, dp, phi, b, best["x"], engine, inner, run))
                 run.report(best["x"], bound=b)
             else:
                 run.report(bound=b)
@@ -448,11 +517,21 @@ class Hybrid(Solver):
             # stop when proven, when the last 20 sweeps closed less than 2% of the gap, or when
             # the states the bound prunes grew by less than 2 points over the last 20 sweeps
             # (the exact route then does the work: more sweeps would only delay it)
+            # or when the states left alive make a residual narrow enough to eliminate
             stalled = k > 20 and hist[-1] - hist[-21] < 0.02 * (e - hist[-1])
-            if k % 20 == 0 and k >= 40 and not stalled:
+            if k % 10 == 0 and k >= 20 and not stalled:
                 alive = (label_bounds(dp, phi, b) <= e + tol(e)) & graph.state_mask
-                pruned.append(1.0 - alive.sum() / max(int(graph.state_mask.sum()), 1))
-                stalled = len(pruned) >= 2 and pruned[-1] - pruned[-2] < 0.02
+                alive[np.arange(graph.n_variables), best["x"]] = True
+                if k % 20 == 0 and k >= 40:
+                    pruned.append(1.0 - alive.sum() / max(int(graph.state_mask.sum()), 1))
+                    stalled = len(pruned) >= 2 and pruned[-1] - pruned[-2] < 0.02
+                cnt = alive.sum(axis=1)
+                # the whole graph is known not to be narrow: the test only once states go
+                if not stalled and int(cnt.sum()) < int(graph.state_mask.sum()):
+                    key = cnt.tobytes()  # the same alive counts: the same answer
+                    if key not in narrow_seen:
+                        narrow_seen[key] = _narrow_alive(pairs, cnt, self.max_width)
+                    stalled = narrow_seen[key]
             return b >= e - tol(e) or stalled
 
         phi, b, sweeps, _ = run_srmp(dp, run, max_sweeps=self.dual_sweeps, on_sweep=on_sweep,
@@ -619,6 +698,27 @@ def _narrow(graph: CompiledGraph, max_width: int, max_table: int = 2**22) -> boo
     if int(graph.max_states) ** (width + 1) <= max_table:
         return True
     return _largest_table(graph.n_variables, pairs.tolist(), order, graph.n_states) <= max_table
+
+
+def _narrow_alive(pairs: np.ndarray, counts: np.ndarray, max_width: int, max_table: int = 2**22) -> bool:
+    """Whether the variables of more than one alive state (``counts``), linked by ``pairs``,
+    eliminate within ``max_width`` and ``max_table`` entries (the restricted residual's test,
+    without building it)."""
+    from .elimination import _largest_table
+
+    free = counts > 1
+    pos = np.cumsum(free) - 1
+    keep = free[pairs[:, 0]] & free[pairs[:, 1]] if len(pairs) else np.zeros(0, bool)
+    sub = pos[pairs[keep]] if keep.any() else np.zeros((0, 2), np.int64)
+    nf = int(free.sum())
+    try:
+        order, width = elimination_order(nf, sub, max_width)
+    except TooWide:
+        return False
+    ns = counts[free]
+    if nf == 0 or int(ns.max()) ** (width + 1) <= max_table:
+        return True
+    return _largest_table(nf, sub.tolist(), order, ns) <= max_table
 
 
 def _scope_pairs(c: CompiledGraph) -> np.ndarray:
