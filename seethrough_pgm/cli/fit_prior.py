@@ -33,6 +33,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--heldout", type=int, default=2000,
                         help="held-out layouts (seed --heldout-seed) to score against a single Gaussian; 0 skips")
     parser.add_argument("--heldout-seed", type=int, default=None, help="default: --seed + 1000")
+    parser.add_argument("--families", default=None,
+                        help="comma-separated layout families of the training layouts (default: the "
+                             "training families, every family but the held-out one); e.g. all but one "
+                             "for a leave-one-family-out fold")
     parser.add_argument("--figure", default=None, help="write a top-view density figure (PNG)")
     parser.add_argument("--report", default=None, help="write the held-out figures as JSON")
 
@@ -57,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     from seethrough_pgm.atomic import atomic_path, write_text
     from seethrough_pgm.cli import CLIError, _checks
     from seethrough_pgm.objects.prior import PairPrior, relative_poses
-    from seethrough_pgm.synth.scenes import HELD_OUT_FAMILY
+    from seethrough_pgm.synth.scenes import FAMILIES, HELD_OUT_FAMILY, TRAIN_FAMILIES
 
     # Every argument and output path is checked before the first layout is drawn.
     classes = tuple(c.strip() for c in args.classes.split(","))
@@ -68,6 +72,13 @@ def run(args: argparse.Namespace) -> int:
     unknown = [c for c in classes if c not in CLASSES]
     if unknown:
         raise CLIError(f"--classes: unknown class {unknown[0]!r}; known: {', '.join(CLASSES)}")
+    families = TRAIN_FAMILIES
+    if args.families is not None:
+        families = tuple(f.strip() for f in args.families.split(",") if f.strip())
+        bad = [f for f in families if f not in FAMILIES]
+        if not families or bad:
+            raise CLIError(f"--families: unknown layout family {(bad or [args.families])[0]!r}; "
+                           f"known: {', '.join(FAMILIES)}")
     _checks.int_in(args.scenes, "--scenes", 1)
     _checks.int_in(args.seed, "--seed", 0, 2**32 - 1)  # scikit-learn's random_state range
     if args.heldout_seed is not None:
@@ -83,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
             raise CLIError(f"--report: {args.report!r} is the --out file; the report would replace it")
     if args.figure is not None:
         _checks.out_file(args.figure, "--figure", FIGURE_SUFFIXES)
-    scenes, skipped = _layouts(args.scenes, args.seed)
+    scenes, skipped = _layouts(args.scenes, args.seed, families)
     X = relative_poses(scenes, *classes, max_distance=args.max_distance)
     if len(X) < 2 * args.components:
         raise CLIError(f"only {len(X)} {classes[0]}-{classes[1]} pairs within {args.max_distance} m "
@@ -93,16 +104,19 @@ def run(args: argparse.Namespace) -> int:
     with atomic_path(args.out) as tmp:  # a reader never sees half a file
         prior.save(tmp)
     report = {
-        "classes": list(classes), "scenes": args.scenes, "seed": args.seed, "pairs": int(len(X)),
+        "classes": list(classes), "families": list(families), "scenes": args.scenes,
+        "seed": args.seed, "pairs": int(len(X)),
         "scenes_skipped_by_generator": skipped,
         "components": args.components, "weights": [round(float(w), 4) for w in prior.weights_],
         "means": [[round(float(v), 3) for v in m] for m in prior.means_],
     }
     if args.heldout > 0:
         hs = args.seed + 1000 if args.heldout_seed is None else args.heldout_seed
-        held = relative_poses(_layouts(args.heldout, hs)[0], *classes, max_distance=args.max_distance)
-        fam = relative_poses(_layouts(max(args.heldout // 4, 50), hs, (HELD_OUT_FAMILY,))[0],
-                             *classes, max_distance=args.max_distance)
+        held = relative_poses(_layouts(args.heldout, hs, families)[0], *classes, max_distance=args.max_distance)
+        # the family left out of the fit: a missing training family first, else the held-out one
+        left = [f for f in (*TRAIN_FAMILIES, HELD_OUT_FAMILY) if f not in families]
+        fam = relative_poses(_layouts(max(args.heldout // 4, 50), hs, left[:1])[0],
+                             *classes, max_distance=args.max_distance) if left else np.zeros((0, 3))
         single = PairPrior(1, args.reg_covar, args.max_distance, classes, random_state=args.seed).fit(X)
         report["heldout"] = {"seed": hs, "scenes": args.heldout, "pairs": int(len(held))}
         if len(held):
@@ -110,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
             report["heldout"]["mean_log_likelihood_single_gaussian"] = round(single.score(held), 4)
         if len(fam):
             report["heldout_family"] = {
-                "family": HELD_OUT_FAMILY, "pairs": int(len(fam)),
+                "family": left[0], "pairs": int(len(fam)),
                 "mean_log_likelihood_gmm": round(prior.score(fam), 4),
                 "mean_log_likelihood_single_gaussian": round(single.score(fam), 4),
             }

@@ -107,6 +107,23 @@ class InferenceConfig:
     beta : float
         Exponent in the refined-selection unary ``-sum_k logit(q(o_i, o*_k) ** beta)``
         (paper's beta, value not given there).
+    pair_floor : float
+        The arrangement-agnostic floor of the pairwise and context terms, in [0, 1]: a pair's
+        prior value enters the logit as ``q = (f r + x) / (1 + f r + x)``, ``x = g /
+        pair_neutral``, so its energy is ``-log(f r + x)`` (``-logit`` of the paper at ``f =
+        0``). ``f r`` is a broad component beside the fitted mixture that knows only how close
+        chairs stand (``r``, :func:`seethrough_pgm.inference.graph.floor_profile`: 0 closer
+        than ``pair_floor_min_distance``, 1 from 0.1 m farther on): a pair at a plausible
+        distance that the mixture finds unusual costs at most ``-log f`` (0 at ``f = 1``:
+        neutral, a supported one is rewarded), where the paper's term charges it up to the
+        clip; a pair too close is charged as by the paper. 0 is the paper's energy
+        (:meth:`paper`).
+    pair_floor_min_distance : float
+        Metres; see ``pair_floor``. Chairs of the scene database never stand closer than about
+        0.43 m (centre to centre) in any family.
+    pair_floor_facing_distance : float
+        Metres; chairs nearer than this whose azimuths differ by more than 90 degrees get no
+        floor (see ``pair_floor``); 0: off.
     pair_neutral : float
         Relative prior density (density / peak density) at which a pair costs nothing: the
         prior's value enters the logit as ``q = g / (g + pair_neutral)``. 1.0 makes the
@@ -191,6 +208,9 @@ class InferenceConfig:
     tau_u: float | None = 6.5
     max_candidates: int = 300
     beta: float = 0.25
+    pair_floor: float = 0.0
+    pair_floor_min_distance: float = 0.35
+    pair_floor_facing_distance: float = 0.0
     pair_neutral: float = 0.5
     delta_r: float = 1.5
     eps_unary: float = 1e-3
@@ -255,15 +275,27 @@ class InferenceConfig:
                 raise ValueError(f"config field {name!r} must lie in (0, 0.5), got {v!r}")
         if self.occlusion_claim_sigmas < 0:
             raise ValueError(f"config field 'occlusion_claim_sigmas' must be >= 0, got {self.occlusion_claim_sigmas!r}")
+        for name in ("pair_floor_min_distance", "pair_floor_facing_distance"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"config field {name!r} must be >= 0, got {getattr(self, name)!r}")
         for name in ("delta_r", "beta", "pair_neutral"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"config field {name!r} must be > 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.pair_floor <= 1.0:
+            raise ValueError(f"config field 'pair_floor' must lie in [0, 1], got {self.pair_floor!r}")
         if not 0.0 <= self.exclusion_overlap < 1.0:
             raise ValueError(
                 f"config field 'exclusion_overlap' must lie in [0, 1), got {self.exclusion_overlap!r}"
             )
         if self.sigma is not None and self.sigma <= 0:
             raise ValueError(f"config field 'sigma' must be > 0, got {self.sigma!r}")
+
+    @classmethod
+    def paper(cls) -> InferenceConfig:
+        """The paper's scene term (``pair_floor`` 0: ``-logit`` of the mixture's density, a
+        penalty for every pair the mixture finds unlikely) with the other defaults: the
+        configuration the generalising prior is compared against."""
+        return cls.load_default().replace(pair_floor=0.0)
 
     def candidate_config(self, base: Any = None):
         """The candidate stage's ``CandidateConfig``: ``base`` (default: its defaults) with

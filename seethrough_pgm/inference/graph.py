@@ -22,7 +22,7 @@ from seethrough_pgm.inference.config import InferenceConfig
 from seethrough_pgm.keypoints import keypoint_maps
 from seethrough_pgm.world.boxes import overlap_fraction
 
-__all__ = ["GraphInfo", "PairDensity", "build_graph", "clip_unit", "neg_logit", "pair_energies",
+__all__ = ["GraphInfo", "PairDensity", "build_graph", "clip_unit", "floor_profile", "log_q", "neg_logit", "pair_energies",
            "unary_ratios", "unary_terms"]
 
 
@@ -143,15 +143,70 @@ def _pairs_within(pa: np.ndarray, pb: np.ndarray, delta_r: float, same: bool) ->
     return np.argwhere(ok).astype(np.int64)
 
 
+#: Width (metres) of the distance ramps of the floor's profile (:func:`floor_profile`).
+FLOOR_RAMP_M = 0.1
+#: Relative azimuth (radians) from which two near chairs face apart (``|dtheta|`` > 90 deg),
+#: and the width of that ramp (15 deg).
+FACING_APART_RAD = math.pi / 2
+FACING_RAMP_RAD = math.pi / 12
+
+
+def floor_profile(poses_a: np.ndarray, poses_b: np.ndarray, min_distance: float,
+                  facing_distance: float = 0.0) -> np.ndarray:
+    """Where the arrangement-agnostic floor applies, in [0, 1] per pair.
+
+    It knows only what no arrangement of the scene database breaks: 0 for floor distances
+    below ``min_distance`` (closer than chairs stand), and 0 for chairs nearer than
+    ``facing_distance`` whose azimuths differ by more than 90 degrees (chairs that close face
+    the same way or across a corner, not apart: facing pairs stand across a table, 1 m and
+    more); 1 elsewhere, with linear ramps of 0.1 m and 15 degrees. Symmetric in a and b.
+    """
+    a, b = np.asarray(poses_a, float), np.asarray(poses_b, float)
+    d = np.hypot(a[..., 0] - b[..., 0], a[..., 1] - b[..., 1])
+    r = np.clip((d - min_distance) / FLOOR_RAMP_M, 0.0, 1.0)
+    if facing_distance > 0:
+        dth = np.abs((b[..., 2] - a[..., 2] + math.pi) % (2 * math.pi) - math.pi)
+        apart = np.clip((dth - FACING_APART_RAD) / FACING_RAMP_RAD + 0.5, 0.0, 1.0)
+        near = np.clip((facing_distance - d) / FLOOR_RAMP_M + 0.5, 0.0, 1.0)
+        r = r * (1.0 - apart * near)
+    return r
+
+
+def log_q(lr: np.ndarray, neutral: float, floor: float | np.ndarray = 0.0) -> np.ndarray:
+    """``log q``, ``q = (floor + x) / (1 + floor + x)``, ``x = exp(lr) / neutral``: the pair's
+    prior value mapped into (0, 1), ``-logit(q) = -log(floor + x)`` (see
+    :attr:`InferenceConfig.pair_floor`); computed stably in ``lr`` (``log(g / g_peak)``)."""
+    lr = np.asarray(lr, float)
+    if np.ndim(floor) == 0 and float(floor) == 0.0:  # the paper's: bit for bit as before
+        return -np.logaddexp(0.0, np.log(neutral) - lr)  # log(1 / (1 + r / g))
+    lx = lr - math.log(neutral)
+    floor = np.broadcast_to(np.asarray(floor, float), lx.shape)
+    with np.errstate(divide="ignore"):
+        la = np.logaddexp(np.log(floor), lx)  # log(floor + x); log 0 = -inf adds nothing
+    return la - np.logaddexp(0.0, la)
+
+
+def _floor(config: InferenceConfig, poses_a: np.ndarray, poses_b: np.ndarray):
+    if config.pair_floor <= 0:
+        return 0.0
+    return config.pair_floor * floor_profile(poses_a, poses_b, config.pair_floor_min_distance,
+                                             config.pair_floor_facing_distance)
+
+
 def pair_energies(density: PairDensity, poses_a: np.ndarray, poses_b: np.ndarray,
-                  eps: float, beta: float = 1.0, neutral: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """``-logit(clip(q) ** beta)``, ``q = g / (g + neutral)``, ``g = density / peak``, for
-    paired rows; returns energies and where clipping fired."""
+                  eps: float, beta: float = 1.0, neutral: float = 1.0,
+                  floor: float | np.ndarray = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """``-logit(clip(q) ** beta)`` with ``q`` of :func:`log_q` (``g = density / peak``; at
+    ``floor`` 0, ``q = g / (g + neutral)``), for paired rows; returns energies and where
+    clipping fired."""
     if len(poses_a) == 0:
         return np.zeros(0), np.zeros(0, bool)
     lr = np.asarray(density.log_ratio(poses_a, poses_b), float)
-    # q = g / (g + r) = sigmoid(lr - log r), computed stably
-    q = 1.0 / (1.0 + np.exp(np.clip(np.log(neutral) - lr, -700, 700)))
+    if np.ndim(floor) == 0 and float(floor) == 0.0:
+        # q = g / (g + r) = sigmoid(lr - log r), computed stably (the paper's, as before)
+        q = 1.0 / (1.0 + np.exp(np.clip(np.log(neutral) - lr, -700, 700)))
+    else:
+        q = np.exp(log_q(lr, neutral, floor))
     q, clipped = clip_unit(q, eps)
     return neg_logit(q ** beta, _power_eps(eps, beta)), clipped
 
@@ -168,16 +223,17 @@ def _power_eps(eps: float, beta: float) -> float:
 
 class _MappedDensity:
     """A "density" over pair features ``[pose_a, pose_b]`` (8 numbers) whose log value is
-    ``log q``, ``q = g / (g + neutral)``: with ``log_peak = 0`` the density-based pairwise factor
-    of ``factors`` then charges exactly ``-logit(clip(q))``."""
+    ``log q`` of :func:`log_q`: with ``log_peak = 0`` the density-based pairwise factor of
+    ``factors`` then charges exactly ``-logit(clip(q))``."""
 
-    def __init__(self, density: PairDensity, neutral: float) -> None:
-        self.density, self.neutral = density, neutral
+    def __init__(self, density: PairDensity, config: InferenceConfig) -> None:
+        self.density, self.config = density, config
 
     def score_samples(self, X: np.ndarray) -> np.ndarray:
         X = np.asarray(X, float)
-        lr = np.asarray(self.density.log_ratio(X[:, :4], X[:, 4:]), float)
-        return -np.logaddexp(0.0, np.log(self.neutral) - lr)  # log(1 / (1 + r / g))
+        a, b = X[:, :4], X[:, 4:]
+        lr = np.asarray(self.density.log_ratio(a, b), float)
+        return log_q(lr, self.config.pair_neutral, _floor(self.config, a, b))
 
 
 def _density_key(priors: Mapping, a: str, b: str):
@@ -255,8 +311,9 @@ def build_graph(
                 if dens is None or len(f) == 0 or len(b) == 0:
                     continue
                 e = _pairs_within(b.poses, f.poses, config.delta_r, same=False)
-                E, cl = pair_energies(dens, b.poses[e[:, 0]], f.poses[e[:, 1]], config.eps_pair,
-                                      config.beta, config.pair_neutral)
+                pa, pf = b.poses[e[:, 0]], f.poses[e[:, 1]]
+                E, cl = pair_energies(dens, pa, pf, config.eps_pair, config.beta,
+                                      config.pair_neutral, _floor(config, pa, pf))
                 np.add.at(ctx, offs[bi] + e[:, 0], config.w_context * E)
                 info.pair_clipped += int(cl.sum())
                 info.n_pair_terms += len(E)
@@ -274,7 +331,7 @@ def build_graph(
                     edges = np.stack([offs[bi] + e[:, 0], offs[bj] + e[:, 1]], 1)
                     rep = add_density_pairwise(
                         graph, edges, np.concatenate([a.poses[e[:, 0]], b.poses[e[:, 1]]], 1),
-                        _MappedDensity(dens, config.pair_neutral), weight=config.w_pair,
+                        _MappedDensity(dens, config), weight=config.w_pair,
                         log_peak=0.0, eps=config.eps_pair)
                     info.n_pairwise += len(edges)
                     info.pair_clipped += int(rep.n_clipped)

@@ -1,0 +1,116 @@
+"""Leave-one-family-out validation of the scene prior (issue 20, item 1).
+
+For every layout family F: the chair-chair prior is fitted on layouts of all families but F
+(``--folds DIR``: ``chair-chair.no-F.json`` from ``seethrough fit-prior --families ...``; for
+the held-out family, which no training layout contains, the shipped prior), the configuration is
+chosen among ``--grid`` candidates by pooled LocAng F1 on the val images NOT of family F (val
+scored with that fold's prior), and then, on the test images of family F, the full method (the
+chosen configuration, the fold's prior) is scored against no-pairwise (the same configuration
+with ``pairwise: false``: every pairwise scene term removed, the hard exclusions kept) and
+against the paper's configuration with the fold's prior. Candidates come from ``prior_cache.py``
+(the same candidates for every configuration). LocAng F1 differences carry a 95% paired
+bootstrap interval over the family's test images (2000 resamples, seed 0).
+
+Example::
+
+    python benchmarks/lofo.py --val /work/scratch/h20prior/cache_val \\
+        --test /work/scratch/h20prior/cache_test --folds benchmarks/results/prior_v2/folds \\
+        --grid '{"paper": {"pair_floor": 0.0}, "floor": {"pair_floor": 1.0}}' \\
+        --out benchmarks/results/prior_v2/lofo
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from prior_cache import load_cached  # noqa: E402
+from prior_study import boot_diff, counts, f1, pipeline  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--val", type=Path, required=True, help="prior_cache.py folder of val images")
+    ap.add_argument("--test", type=Path, required=True, help="prior_cache.py folder of test images")
+    ap.add_argument("--folds", type=Path, required=True, help="folder of chair-chair.no-<family>.json")
+    ap.add_argument("--grid", required=True, help="JSON {name: config changes}: the candidates of the tuning")
+    ap.add_argument("--families", help="comma-separated families (default: every family of the test images)")
+    ap.add_argument("--out", type=Path, help="write OUT.json and OUT.md")
+    args = ap.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(1)
+    from seethrough_pgm.inference.config import InferenceConfig
+    from seethrough_pgm.synth.scenes import FAMILIES, HELD_OUT_FAMILY
+
+    grid = json.loads(args.grid)
+    base = InferenceConfig.load_default()
+    val, test = load_cached(args.val), load_cached(args.test)
+    fams = args.families.split(",") if args.families else [f for f in FAMILIES if any(r["family"] == f for r in test)]
+    detector = json.loads((args.test / "index.json").read_text())["detector"]
+    rng = np.random.default_rng(0)
+    out = {"grid": grid, "base": base.to_dict(), "folds": {}}
+    cmd = "python benchmarks/lofo.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    lines = ["# Leave-one-family-out: full method (fold prior, configuration tuned on val without the "
+             "family) against no-pairwise, on the family's test images", "", f"`{cmd}`", "",
+             "| left-out family | prior | chosen config | val F1 (tuning) | test images | GT | "
+             "full P / R / F1 | no-pairwise P / R / F1 | paper F1 | full - no-pairwise (95% CI) | "
+             "full - paper (95% CI) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for fam in fams:
+        prior = None if fam == HELD_OUT_FAMILY else str(args.folds / f"chair-chair.no-{fam}.json")
+        st = pipeline(prior, detector)
+        v = [r for r in val if r["family"] != fam]
+        scores = {}
+        for name, ch in grid.items():
+            c, _ = counts(v, st, base.replace(**ch))
+            scores[name] = float(f1(c[:, 0].sum(0)))
+            print(f"{fam}: val {name} F1 {scores[name]:.4f}", file=sys.stderr, flush=True)
+        best = max(scores, key=lambda k: (scores[k], -list(grid).index(k)))
+        cfg = base.replace(**grid[best])
+        t = [r for r in test if r["family"] == fam]
+        full, _ = counts(t, st, cfg)
+        nopw, _ = counts(t, st, cfg.replace(pairwise=False))
+        paper, _ = counts(t, st, InferenceConfig.paper())
+        idx = rng.integers(0, len(t), size=(2000, len(t)))
+        d, lo, hi = boot_diff(full[:, 0], nopw[:, 0], idx)
+        dp, plo, phi = boot_diff(full[:, 0], paper[:, 0], idx)
+
+        def prf(c):
+            s = c[:, 0].sum(0)
+            return float(s[0] / s[1]) if s[1] else 0.0, float(s[2] / s[3]) if s[3] else 0.0, float(f1(s))
+
+        pf, pn, pp = prf(full), prf(nopw), prf(paper)
+        out["folds"][fam] = {"prior": prior or "shipped", "val_images": len(v), "val_f1": scores,
+                             "chosen": best, "test_images": len(t), "full": pf, "no_pairwise": pn,
+                             "paper": pp, "d_f1_vs_no_pairwise": [d, lo, hi],
+                             "d_f1_vs_paper": [dp, plo, phi],
+                             "per_image_counts": {"full": full.tolist(), "no_pairwise": nopw.tolist(),
+                                                  "paper": paper.tolist()},
+                             "stems": [r["stem"] for r in t]}
+        gt = int(full[:, 0, 3].sum())
+        lines.append(f"| {fam} | {Path(prior).name if prior else 'shipped'} | {best} | {scores[best]:.3f} | "
+                     f"{len(t)} | {gt} | {pf[0]:.3f} / {pf[1]:.3f} / {pf[2]:.3f} | "
+                     f"{pn[0]:.3f} / {pn[1]:.3f} / {pn[2]:.3f} | {pp[2]:.3f} | {d:+.3f} ({lo:+.3f}, {hi:+.3f}) | "
+                     f"{dp:+.3f} ({plo:+.3f}, {phi:+.3f}) |")
+        print(lines[-1], file=sys.stderr, flush=True)
+    worst = min(out["folds"][f]["d_f1_vs_no_pairwise"][0] for f in out["folds"])
+    lines += ["", f"Worst family: full - no-pairwise = {worst:+.3f} (done when >= -0.02)."]
+    out["worst_d_f1"] = worst
+    out["command"] = cmd
+    text = "\n".join(lines)
+    print(text)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.with_suffix(".json").write_text(json.dumps(out, indent=1) + "\n")
+        args.out.with_suffix(".md").write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
