@@ -2,14 +2,16 @@
 
 For every layout family F: the chair-chair prior is fitted on layouts of all families but F
 (``--folds DIR``: ``chair-chair.no-F.json`` from ``seethrough fit-prior --families ...``; for
-the held-out family, which no training layout contains, the shipped prior), the configuration is
-chosen among ``--grid`` candidates by pooled LocAng F1 on the val images NOT of family F (val
-scored with that fold's prior), and then, on the test images of family F, the full method (the
-chosen configuration, the fold's prior) is scored against no-pairwise (the same configuration
-with ``pairwise: false``: every pairwise scene term removed, the hard exclusions kept) and
-against the paper's configuration with the fold's prior. Candidates come from ``prior_cache.py``
-(the same candidates for every configuration). LocAng F1 differences carry a 95% paired
-bootstrap interval over the family's test images (2000 resamples, seed 0).
+the held-out family, which no training layout contains, the shipped prior). The configuration
+is chosen among ``--grid`` candidates on val images only, never F's: by the macro-averaged
+LocAng F1 over the val families G != F, each G scored with the prior fitted without G (the
+same leave-one-family-out question asked of val, so the choice rewards a prior that carries
+to families it has not seen). Then, on the test images of family F, the full method (the chosen
+configuration, the fold's prior) is scored against no-pairwise (the same configuration with
+``pairwise: false``: every pairwise scene term removed, the hard exclusions kept) and against
+the paper's configuration (``InferenceConfig.paper()``) with the fold's prior. Candidates come
+from ``prior_cache.py`` (the same candidates for every configuration). LocAng F1 differences
+carry a 95% paired bootstrap interval over the family's test images (2000 resamples, seed 0).
 
 Example::
 
@@ -55,22 +57,37 @@ def main(argv=None) -> int:
     fams = args.families.split(",") if args.families else [f for f in FAMILIES if any(r["family"] == f for r in test)]
     detector = json.loads((args.test / "index.json").read_text())["detector"]
     rng = np.random.default_rng(0)
-    out = {"grid": grid, "base": base.to_dict(), "folds": {}}
+    out = {"grid": grid, "base": base.to_dict(), "folds": {}, "val_lofo_f1": {}}
     cmd = "python benchmarks/lofo.py " + " ".join(argv if argv is not None else sys.argv[1:])
     lines = ["# Leave-one-family-out: full method (fold prior, configuration tuned on val without the "
-             "family) against no-pairwise, on the family's test images", "", f"`{cmd}`", "",
-             "| left-out family | prior | chosen config | val F1 (tuning) | test images | GT | "
-             "full P / R / F1 | no-pairwise P / R / F1 | paper F1 | full - no-pairwise (95% CI) | "
-             "full - paper (95% CI) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "family) against no-pairwise, on the family's test images", "", f"`{cmd}`", ""]
+    # val, leave-one-family-out: F1 of every grid configuration on each val family G, prior without G
+    vf = sorted({r["family"] for r in val})
+    pipes = {}
+    for g in vf:
+        pipes[g] = pipeline(str(args.folds / f"chair-chair.no-{g}.json"), detector)
+        v = [r for r in val if r["family"] == g]
+        out["val_lofo_f1"][g] = {}
+        for name, ch in grid.items():
+            c, _ = counts(v, pipes[g], base.replace(**ch))
+            out["val_lofo_f1"][g][name] = float(f1(c[:, 0].sum(0)))
+        c, _ = counts(v, pipes[g], base.replace(pairwise=False))
+        out["val_lofo_f1"][g]["no_pairwise"] = float(f1(c[:, 0].sum(0)))
+        print(f"val {g}: {out['val_lofo_f1'][g]}", file=sys.stderr, flush=True)
+    lines += ["Val, leave-one-family-out (LocAng F1 on the val images of G, prior fitted without G):", "",
+              "| val family G | " + " | ".join([*grid, "no_pairwise"]) + " |",
+              "|---|" + "---|" * (len(grid) + 1)]
+    for g in vf:
+        lines.append(f"| {g} | " + " | ".join(f"{out['val_lofo_f1'][g][k]:.3f}" for k in [*grid, "no_pairwise"]) + " |")
+    lines += ["", "Test, leave-one-family-out:", "",
+              "| left-out family | prior | chosen config | val macro F1 (tuning) | test images | GT | "
+              "full P / R / F1 | no-pairwise P / R / F1 | paper F1 | full - no-pairwise (95% CI) | "
+              "full - paper (95% CI) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for fam in fams:
         prior = None if fam == HELD_OUT_FAMILY else str(args.folds / f"chair-chair.no-{fam}.json")
         st = pipeline(prior, detector)
-        v = [r for r in val if r["family"] != fam]
-        scores = {}
-        for name, ch in grid.items():
-            c, _ = counts(v, st, base.replace(**ch))
-            scores[name] = float(f1(c[:, 0].sum(0)))
-            print(f"{fam}: val {name} F1 {scores[name]:.4f}", file=sys.stderr, flush=True)
+        others = [g for g in vf if g != fam]
+        scores = {k: float(np.mean([out["val_lofo_f1"][g][k] for g in others])) for k in grid}
         best = max(scores, key=lambda k: (scores[k], -list(grid).index(k)))
         cfg = base.replace(**grid[best])
         t = [r for r in test if r["family"] == fam]
@@ -86,7 +103,7 @@ def main(argv=None) -> int:
             return float(s[0] / s[1]) if s[1] else 0.0, float(s[2] / s[3]) if s[3] else 0.0, float(f1(s))
 
         pf, pn, pp = prf(full), prf(nopw), prf(paper)
-        out["folds"][fam] = {"prior": prior or "shipped", "val_images": len(v), "val_f1": scores,
+        out["folds"][fam] = {"prior": prior or "shipped", "val_families": others, "val_macro_f1": scores,
                              "chosen": best, "test_images": len(t), "full": pf, "no_pairwise": pn,
                              "paper": pp, "d_f1_vs_no_pairwise": [d, lo, hi],
                              "d_f1_vs_paper": [dp, plo, phi],

@@ -33,13 +33,20 @@ from typing import Any
 import solvers
 from seethrough_pgm.candidates.config import CandidateConfig
 
-__all__ = ["CONFIG_SCHEMA", "CONFIG_VERSION", "DEFAULT_CONFIG_PATH", "FrozenDict", "InferenceConfig"]
+__all__ = ["CONFIG_SCHEMA", "CONFIG_VERSION", "DEFAULT_CONFIG_PATH", "PAPER_PRIOR", "FrozenDict",
+           "InferenceConfig"]
 
 CONFIG_SCHEMA = "seethrough.config"
 CONFIG_VERSION = 1
 #: The shipped default config (tuned on val by ``seethrough tune``; the command and trials are
 #: in ``default.tuning.json`` beside it). Absent: the class defaults.
 DEFAULT_CONFIG_PATH = Path(__file__).resolve().parents[1] / "data" / "config" / "default.json"
+
+
+#: The scene-term fields of the paper's configuration (:meth:`InferenceConfig.paper`): its
+#: energy (no floor) with the weights chosen for it on val (the default before issue 20).
+PAPER_PRIOR = {"pair_floor": 0.0, "pair_floor_facing_distance": 0.0, "beta": 0.25,
+               "pair_neutral": 0.5, "w_pair": 0.25, "w_context": 0.25}
 
 
 class FrozenDict(Mapping):
@@ -292,10 +299,11 @@ class InferenceConfig:
 
     @classmethod
     def paper(cls) -> InferenceConfig:
-        """The paper's scene term (``pair_floor`` 0: ``-logit`` of the mixture's density, a
-        penalty for every pair the mixture finds unlikely) with the other defaults: the
-        configuration the generalising prior is compared against."""
-        return cls.load_default().replace(pair_floor=0.0)
+        """The paper's scene term (:data:`PAPER_PRIOR`: ``pair_floor`` 0, ``-logit`` of the
+        mixture's density, a penalty for every pair the mixture finds unlikely, with the
+        weights tuned for it) and the shipped defaults elsewhere: the configuration the
+        generalising prior is compared against."""
+        return cls.load_default().replace(**PAPER_PRIOR)
 
     def candidate_config(self, base: Any = None):
         """The candidate stage's ``CandidateConfig``: ``base`` (default: its defaults) with
