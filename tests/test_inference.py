@@ -142,10 +142,14 @@ def test_pairwise_prunes_implausible_pair():
     hm = maps_for([(a, 0.95), (b, 0.8)])
     cands = CandidateBlock.concat([a, b])
     prior = {("chair", "chair"): GaussPrior()}
-    cfg = InferenceConfig(solver="bruteforce", solver_params={}, iterations=1)
+    # the paper's term (no floor) charges the unlikely pair and drops the weaker chair
+    cfg = InferenceConfig(solver="bruteforce", solver_params={}, iterations=1, pair_floor=0.0, beta=0.25)
     assert len(infer({"chair": cands}, {"chair": hm}, CAM, prior, cfg, sigma=SIGMA).selected[0]) == 1
     nop = infer({"chair": cands}, {"chair": hm}, CAM, prior, cfg.replace(pairwise=False), sigma=SIGMA)
     assert len(nop.selected[0]) == 2
+    # with the full floor an unusual pair at a plausible distance is neutral: both stay
+    fl = infer({"chair": cands}, {"chair": hm}, CAM, prior, cfg.replace(pair_floor=1.0), sigma=SIGMA)
+    assert len(fl.selected[0]) == 2
 
 
 def test_second_round_context_unary():
