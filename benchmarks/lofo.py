@@ -42,6 +42,10 @@ def main(argv=None) -> int:
     ap.add_argument("--folds", type=Path, required=True, help="folder of chair-chair.no-<family>.json")
     ap.add_argument("--grid", required=True, help="JSON {name: config changes}: the candidates of the tuning")
     ap.add_argument("--families", help="comma-separated families (default: every family of the test images)")
+    ap.add_argument("--val-scores", type=Path,
+                    help="JSON {val family: {config: F1}} of an earlier run's val part (same grid), reused")
+    ap.add_argument("--paper-families",
+                    help="comma-separated families to score the paper's configuration on (default: all)")
     ap.add_argument("--out", type=Path, help="write OUT.json and OUT.md")
     args = ap.parse_args(argv)
 
@@ -64,7 +68,11 @@ def main(argv=None) -> int:
     # val, leave-one-family-out: F1 of every grid configuration on each val family G, prior without G
     vf = sorted({r["family"] for r in val})
     pipes = {}
-    for g in vf:
+    if args.val_scores:
+        out["val_lofo_f1"] = json.loads(args.val_scores.read_text())
+        if sorted(out["val_lofo_f1"]) != vf or any(set(grid) - set(v) for v in out["val_lofo_f1"].values()):
+            raise SystemExit(f"--val-scores must hold every val family {vf} and grid configuration")
+    for g in ([] if args.val_scores else vf):
         pipes[g] = pipeline(str(args.folds / f"chair-chair.no-{g}.json"), detector)
         v = [r for r in val if r["family"] == g]
         out["val_lofo_f1"][g] = {}
@@ -93,28 +101,34 @@ def main(argv=None) -> int:
         t = [r for r in test if r["family"] == fam]
         full, _ = counts(t, st, cfg)
         nopw, _ = counts(t, st, cfg.replace(pairwise=False))
-        paper, _ = counts(t, st, InferenceConfig.paper())
+        with_paper = not args.paper_families or fam in args.paper_families.split(",")
+        paper = counts(t, st, InferenceConfig.paper())[0] if with_paper else None
         idx = rng.integers(0, len(t), size=(2000, len(t)))
         d, lo, hi = boot_diff(full[:, 0], nopw[:, 0], idx)
-        dp, plo, phi = boot_diff(full[:, 0], paper[:, 0], idx)
+        dp, plo, phi = boot_diff(full[:, 0], paper[:, 0], idx) if with_paper else (np.nan,) * 3
 
         def prf(c):
+            if c is None:
+                return None
             s = c[:, 0].sum(0)
             return float(s[0] / s[1]) if s[1] else 0.0, float(s[2] / s[3]) if s[3] else 0.0, float(f1(s))
 
         pf, pn, pp = prf(full), prf(nopw), prf(paper)
+        pc = {"full": full.tolist(), "no_pairwise": nopw.tolist()}
+        if with_paper:
+            pc["paper"] = paper.tolist()
         out["folds"][fam] = {"prior": prior or "shipped", "val_families": others, "val_macro_f1": scores,
                              "chosen": best, "test_images": len(t), "full": pf, "no_pairwise": pn,
                              "paper": pp, "d_f1_vs_no_pairwise": [d, lo, hi],
-                             "d_f1_vs_paper": [dp, plo, phi],
-                             "per_image_counts": {"full": full.tolist(), "no_pairwise": nopw.tolist(),
-                                                  "paper": paper.tolist()},
-                             "stems": [r["stem"] for r in t]}
+                             "d_f1_vs_paper": [dp, plo, phi] if with_paper else None,
+                             "per_image_counts": pc, "stems": [r["stem"] for r in t]}
         gt = int(full[:, 0, 3].sum())
+        ptxt = f"{pp[2]:.3f}" if with_paper else "-"
+        dtxt = f"{dp:+.3f} ({plo:+.3f}, {phi:+.3f})" if with_paper else "-"
         lines.append(f"| {fam} | {Path(prior).name if prior else 'shipped'} | {best} | {scores[best]:.3f} | "
                      f"{len(t)} | {gt} | {pf[0]:.3f} / {pf[1]:.3f} / {pf[2]:.3f} | "
-                     f"{pn[0]:.3f} / {pn[1]:.3f} / {pn[2]:.3f} | {pp[2]:.3f} | {d:+.3f} ({lo:+.3f}, {hi:+.3f}) | "
-                     f"{dp:+.3f} ({plo:+.3f}, {phi:+.3f}) |")
+                     f"{pn[0]:.3f} / {pn[1]:.3f} / {pn[2]:.3f} | {ptxt} | {d:+.3f} ({lo:+.3f}, {hi:+.3f}) | "
+                     f"{dtxt} |")
         print(lines[-1], file=sys.stderr, flush=True)
     worst = min(out["folds"][f]["d_f1_vs_no_pairwise"][0] for f in out["folds"])
     lines += ["", f"Worst family: full - no-pairwise = {worst:+.3f} (done when >= -0.02)."]

@@ -208,7 +208,8 @@ def test_claiming_keeps_the_occluded_chair_and_drops_a_duplicate():
     cands = CandidateBlock.concat([front, dup])
     hm2 = maps([(front, 0.95, None)])
     prior = {("chair", "chair"): Apart()}
-    cfg = base.replace(pairwise=True, refit=False, w_pair=1.0)
+    # the paper's scene term (PAPER_PRIOR): its penalty on the duplicate's pose is what claims beat
+    cfg = base.replace(pairwise=True, refit=False, w_pair=1.0, pair_floor=0.0, beta=0.25)
     off = infer({"chair": cands}, {"chair": hm2}, CAM, prior, cfg.replace(occlusion_aware=False), sigma=SIGMA)
     on = infer({"chair": cands}, {"chair": hm2}, CAM, prior, cfg, sigma=SIGMA)
     assert off.iteration[0].tolist() == [1, 2]  # the duplicate reads the front chair's evidence

@@ -124,7 +124,9 @@ class InferenceConfig:
         distance that the mixture finds unusual costs at most ``-log f`` (0 at ``f = 1``:
         neutral, a supported one is rewarded), where the paper's term charges it up to the
         clip; a pair too close is charged as by the paper. 0 is the paper's energy
-        (:meth:`paper`).
+        (:meth:`paper`). Default 0.5 with ``beta`` 1.0: chosen on val leave-one-family-out
+        (each val family scored with a prior fitted without it; ``benchmarks/lofo.py``,
+        ``benchmarks/results/prior_v2/``), never on test.
     pair_floor_min_distance : float
         Metres; see ``pair_floor``. Chairs of the scene database never stand closer than about
         0.43 m (centre to centre) in any family.
@@ -148,8 +150,8 @@ class InferenceConfig:
         The mapped prior value q is clipped to ``[eps_pair, 1 - eps_pair]`` before the logit.
     w_unary, w_pair, w_context : float
         Weights of the unary term, the pairwise term and the refined-selection context term.
-        Defaults ``beta = 0.25``, ``w_pair = 0.25``, ``w_context = 0.25``, ``pair_neutral =
-        0.5`` were chosen on validation data (``benchmarks/inference_ablation.py ... --grid``,
+        ``w_pair = 0.25``, ``w_context = 0.25``, ``pair_neutral = 0.5`` (and the paper's
+        ``beta = 0.25``, :data:`PAPER_PRIOR`) were chosen on validation data (``benchmarks/inference_ablation.py ... --grid``,
         see ``docs/inference.md``), never on the test split.
     unary_bias : float
         Added to every unary energy (a selection threshold: positive biases against selecting).
@@ -214,8 +216,8 @@ class InferenceConfig:
     nms_radius: float | None = None
     tau_u: float | None = 6.5
     max_candidates: int = 300
-    beta: float = 0.25
-    pair_floor: float = 0.0
+    beta: float = 1.0
+    pair_floor: float = 0.5
     pair_floor_min_distance: float = 0.35
     pair_floor_facing_distance: float = 0.0
     pair_neutral: float = 0.5
