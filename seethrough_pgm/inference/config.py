@@ -33,13 +33,20 @@ from typing import Any
 import solvers
 from seethrough_pgm.candidates.config import CandidateConfig
 
-__all__ = ["CONFIG_SCHEMA", "CONFIG_VERSION", "DEFAULT_CONFIG_PATH", "FrozenDict", "InferenceConfig"]
+__all__ = ["CONFIG_SCHEMA", "CONFIG_VERSION", "DEFAULT_CONFIG_PATH", "PAPER_PRIOR", "FrozenDict",
+           "InferenceConfig"]
 
 CONFIG_SCHEMA = "seethrough.config"
 CONFIG_VERSION = 1
 #: The shipped default config (tuned on val by ``seethrough tune``; the command and trials are
 #: in ``default.tuning.json`` beside it). Absent: the class defaults.
 DEFAULT_CONFIG_PATH = Path(__file__).resolve().parents[1] / "data" / "config" / "default.json"
+
+
+#: The scene-term fields of the paper's configuration (:meth:`InferenceConfig.paper`): its
+#: energy (no floor) with the weights chosen for it on val (the default before issue 20).
+PAPER_PRIOR = {"pair_floor": 0.0, "pair_floor_facing_distance": 0.0, "beta": 0.25,
+               "pair_neutral": 0.5, "w_pair": 0.25, "w_context": 0.25}
 
 
 class FrozenDict(Mapping):
@@ -107,6 +114,25 @@ class InferenceConfig:
     beta : float
         Exponent in the refined-selection unary ``-sum_k logit(q(o_i, o*_k) ** beta)``
         (paper's beta, value not given there).
+    pair_floor : float
+        The arrangement-agnostic floor of the pairwise and context terms, in [0, 1]: a pair's
+        prior value enters the logit as ``q = (f r + x) / (1 + f r + x)``, ``x = g /
+        pair_neutral``, so its energy is ``-log(f r + x)`` (``-logit`` of the paper at ``f =
+        0``). ``f r`` is a broad component beside the fitted mixture that knows only how close
+        chairs stand (``r``, :func:`seethrough_pgm.inference.graph.floor_profile`: 0 closer
+        than ``pair_floor_min_distance``, 1 from 0.1 m farther on): a pair at a plausible
+        distance that the mixture finds unusual costs at most ``-log f`` (0 at ``f = 1``:
+        neutral, a supported one is rewarded), where the paper's term charges it up to the
+        clip; a pair too close is charged as by the paper. 0 is the paper's energy
+        (:meth:`paper`). Default 0.5 with ``beta`` 1.0: chosen on val leave-one-family-out
+        (each val family scored with a prior fitted without it; ``benchmarks/lofo.py``,
+        ``benchmarks/results/prior_v2/``), never on test.
+    pair_floor_min_distance : float
+        Metres; see ``pair_floor``. Chairs of the scene database never stand closer than about
+        0.43 m (centre to centre) in any family.
+    pair_floor_facing_distance : float
+        Metres; chairs nearer than this whose azimuths differ by more than 90 degrees get no
+        floor (see ``pair_floor``); 0: off.
     pair_neutral : float
         Relative prior density (density / peak density) at which a pair costs nothing: the
         prior's value enters the logit as ``q = g / (g + pair_neutral)``. 1.0 makes the
@@ -124,8 +150,8 @@ class InferenceConfig:
         The mapped prior value q is clipped to ``[eps_pair, 1 - eps_pair]`` before the logit.
     w_unary, w_pair, w_context : float
         Weights of the unary term, the pairwise term and the refined-selection context term.
-        Defaults ``beta = 0.25``, ``w_pair = 0.25``, ``w_context = 0.25``, ``pair_neutral =
-        0.5`` were chosen on validation data (``benchmarks/inference_ablation.py ... --grid``,
+        ``w_pair = 0.25``, ``w_context = 0.25``, ``pair_neutral = 0.5`` (and the paper's
+        ``beta = 0.25``, :data:`PAPER_PRIOR`) were chosen on validation data (``benchmarks/inference_ablation.py ... --grid``,
         see ``docs/inference.md``), never on the test split.
     unary_bias : float
         Added to every unary energy (a selection threshold: positive biases against selecting).
@@ -190,7 +216,10 @@ class InferenceConfig:
     nms_radius: float | None = None
     tau_u: float | None = 6.5
     max_candidates: int = 300
-    beta: float = 0.25
+    beta: float = 1.0
+    pair_floor: float = 0.5
+    pair_floor_min_distance: float = 0.35
+    pair_floor_facing_distance: float = 0.0
     pair_neutral: float = 0.5
     delta_r: float = 1.5
     eps_unary: float = 1e-3
@@ -255,15 +284,28 @@ class InferenceConfig:
                 raise ValueError(f"config field {name!r} must lie in (0, 0.5), got {v!r}")
         if self.occlusion_claim_sigmas < 0:
             raise ValueError(f"config field 'occlusion_claim_sigmas' must be >= 0, got {self.occlusion_claim_sigmas!r}")
+        for name in ("pair_floor_min_distance", "pair_floor_facing_distance"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"config field {name!r} must be >= 0, got {getattr(self, name)!r}")
         for name in ("delta_r", "beta", "pair_neutral"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"config field {name!r} must be > 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.pair_floor <= 1.0:
+            raise ValueError(f"config field 'pair_floor' must lie in [0, 1], got {self.pair_floor!r}")
         if not 0.0 <= self.exclusion_overlap < 1.0:
             raise ValueError(
                 f"config field 'exclusion_overlap' must lie in [0, 1), got {self.exclusion_overlap!r}"
             )
         if self.sigma is not None and self.sigma <= 0:
             raise ValueError(f"config field 'sigma' must be > 0, got {self.sigma!r}")
+
+    @classmethod
+    def paper(cls) -> InferenceConfig:
+        """The paper's scene term (:data:`PAPER_PRIOR`: ``pair_floor`` 0, ``-logit`` of the
+        mixture's density, a penalty for every pair the mixture finds unlikely, with the
+        weights tuned for it) and the shipped defaults elsewhere: the configuration the
+        generalising prior is compared against."""
+        return cls.load_default().replace(**PAPER_PRIOR)
 
     def candidate_config(self, base: Any = None):
         """The candidate stage's ``CandidateConfig``: ``base`` (default: its defaults) with
