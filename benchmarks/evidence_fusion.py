@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from occlusion_aware import BINS, _f1, _rows  # the same LocAng counting and bootstrap statistic
+from occlusion_aware import BINS, _f1, _rows, chair_truth  # the same truth, counting and statistic
 
 
 def _wrap(a):
@@ -129,13 +129,13 @@ def fit(args) -> int:
 
 def evaluate(args) -> int:
     from seethrough_pgm.baselines.evidence import DetectorEvidence
-    from seethrough_pgm.evaluation import Accumulator, SceneObjects
+    from seethrough_pgm.evaluation import Accumulator
     from seethrough_pgm.evaluation.study import load_items
     from seethrough_pgm.inference.evidence import BoxEvidence, FusionWeights
     from seethrough_pgm.keypoints import KeypointDetector
     from seethrough_pgm.keypoints.detector import load_image
     from seethrough_pgm.pipeline import SeeThrough
-    from seethrough_pgm.synth.occlusion import box_corners, occlusion_bins, occlusion_of_boxes
+    from seethrough_pgm.synth.occlusion import occlusion_bins, occlusion_of_boxes
     from seethrough_pgm.world.schema import load_annotation
     from seethrough_pgm.world.visualize import box_corners_3d
 
@@ -157,19 +157,13 @@ def evaluate(args) -> int:
     t0 = time.perf_counter()
     for n, item in enumerate(items, 1):
         ann = load_annotation(item.annotation)
-        scene, cam = ann.scene, ann.camera
-        occ = np.full(len(scene.objects), np.nan)
-        for o in ann.objects:
-            occ[o.index] = o.occlusion
+        cam = ann.camera
         img = load_image(item.image)
         stage = st.propose(kp.heatmaps(img), cam)
         ev = dev(img, cam)["chair"]
         stages = {"keypoints": stage, **{k: {**stage, "evidence": {"chair": BoxEvidence(ev.boxes, ev.scores, v)}}
                                          for k, v in variants.items()}}
-        keep = [j for j, o in enumerate(scene.objects) if o.cls == "chair" and np.isfinite(occ[j])]
-        gt = SceneObjects.from_scene(type(scene)(tuple(scene.objects[j] for j in keep)))
-        gt_bins = occlusion_bins(occ[keep])
-        corners = box_corners(scene.objects)
+        gt, gt_bins, corners = chair_truth(ann)
         for k in names:
             m = st.select(stages[k], cam)
             res = m.scene_objects()

@@ -52,6 +52,21 @@ def _f1(c: np.ndarray) -> np.ndarray:
     return np.nan_to_num(f)
 
 
+def chair_truth(ann):
+    """The annotation's chairs as ``SceneObjects`` (those with an occlusion value), their
+    occlusion bins and every object's box corners (for the results' bins)."""
+    from seethrough_pgm.evaluation import SceneObjects
+    from seethrough_pgm.synth.occlusion import box_corners, occlusion_bins
+
+    scene = ann.scene
+    occ = np.full(len(scene.objects), np.nan)
+    for o in ann.objects:
+        occ[o.index] = o.occlusion
+    keep = [j for j, o in enumerate(scene.objects) if o.cls == "chair" and np.isfinite(occ[j])]
+    gt = SceneObjects.from_scene(type(scene)(tuple(scene.objects[j] for j in keep)))
+    return gt, occlusion_bins(occ[keep]), box_corners(scene.objects)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, required=True)
@@ -67,12 +82,12 @@ def main(argv=None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from seethrough_pgm.evaluation import Accumulator, SceneObjects
+    from seethrough_pgm.evaluation import Accumulator
     from seethrough_pgm.evaluation.study import load_items
     from seethrough_pgm.inference.config import InferenceConfig
     from seethrough_pgm.keypoints import SimulatedDetector
     from seethrough_pgm.pipeline import SeeThrough
-    from seethrough_pgm.synth.occlusion import box_corners, occlusion_bins, occlusion_of_boxes
+    from seethrough_pgm.synth.occlusion import occlusion_bins, occlusion_of_boxes
     from seethrough_pgm.world.schema import load_annotation
     from seethrough_pgm.world.visualize import box_corners_3d
 
@@ -99,10 +114,7 @@ def main(argv=None) -> int:
     t_start = time.perf_counter()
     for n, item in enumerate(items, 1):
         ann = load_annotation(item.annotation)
-        scene, cam = ann.scene, ann.camera
-        occ = np.full(len(scene.objects), np.nan)
-        for o in ann.objects:
-            occ[o.index] = o.occlusion
+        cam = ann.camera
         if args.detector == "simulated":
             hm = det.heatmaps(ann)
         else:
@@ -110,10 +122,7 @@ def main(argv=None) -> int:
 
             hm = det.heatmaps(load_image(item.image))
         stage = st.propose(hm, cam)
-        keep = [j for j, o in enumerate(scene.objects) if o.cls == "chair" and np.isfinite(occ[j])]
-        gt = SceneObjects.from_scene(type(scene)(tuple(scene.objects[j] for j in keep)))
-        gt_bins = occlusion_bins(occ[keep])
-        all_corners = box_corners(scene.objects)
+        gt, gt_bins, all_corners = chair_truth(ann)
         for name, cfg in cfgs.items():
             t0 = time.perf_counter()
             m = st.select(stage, cam, config=cfg)

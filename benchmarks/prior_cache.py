@@ -25,7 +25,8 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from occlusion_aware import chair_truth  # noqa: E402
 
 
 def load_cached(folder: Path) -> list[dict]:
@@ -49,12 +50,10 @@ def main(argv=None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from seethrough_pgm.evaluation import SceneObjects
     from seethrough_pgm.evaluation.study import load_items
     from seethrough_pgm.inference.config import InferenceConfig
     from seethrough_pgm.keypoints import SimulatedDetector
     from seethrough_pgm.pipeline import SeeThrough
-    from seethrough_pgm.synth.occlusion import box_corners, occlusion_bins
     from seethrough_pgm.world.schema import load_annotation
 
     manifest = json.loads((args.data / "manifest.json").read_text())
@@ -74,10 +73,7 @@ def main(argv=None) -> int:
         if path.is_file():
             continue
         ann = load_annotation(item.annotation)
-        scene, cam = ann.scene, ann.camera
-        occ = np.full(len(scene.objects), np.nan)
-        for o in ann.objects:
-            occ[o.index] = o.occlusion
+        cam = ann.camera
         if args.detector == "simulated":
             hm = det.heatmaps(ann)
         else:
@@ -85,12 +81,9 @@ def main(argv=None) -> int:
 
             hm = det.heatmaps(load_image(item.image))
         stage = st.propose(hm, cam)
-        keep = [j for j, o in enumerate(scene.objects) if o.cls == "chair" and np.isfinite(occ[j])]
-        rec = {
-            "stem": item.stem, "family": family.get(item.stem), "camera": cam, "stage": stage,
-            "gt": SceneObjects.from_scene(type(scene)(tuple(scene.objects[j] for j in keep))),
-            "gt_bins": occlusion_bins(occ[keep]), "all_corners": box_corners(scene.objects),
-        }
+        gt, gt_bins, corners = chair_truth(ann)
+        rec = {"stem": item.stem, "family": family.get(item.stem), "camera": cam, "stage": stage,
+               "gt": gt, "gt_bins": gt_bins, "all_corners": corners}
         tmp = path.with_suffix(".tmp")
         with open(tmp, "wb") as fh:
             pickle.dump(rec, fh, protocol=pickle.HIGHEST_PROTOCOL)

@@ -29,25 +29,12 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import occlusion_aware  # noqa: E402
 from prior_cache import load_cached  # noqa: E402
 
-BINS = (None, "low", "medium", "heavy")
-
-
-def _rows(acc, b):
-    """(correct results, results, found truths, truths) of LocAng in bin b (None: all)."""
-    P = [r for r in acc._rows["pred"] if b is None or r[1] == b]
-    G = [r for r in acc._rows["gt"] if b is None or r[1] == b]
-    return [sum(bool(r[5]) for r in P), len(P), sum(bool(r[5]) for r in G), len(G)]
-
-
-def f1(c: np.ndarray) -> np.ndarray:
-    """LocAng F1 from pooled counts [..., 4]."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        p = c[..., 0] / c[..., 1]
-        r = c[..., 2] / c[..., 3]
-        f = 2 * p * r / (p + r)
-    return np.nan_to_num(f)
+BINS = occlusion_aware.BINS
+_rows = occlusion_aware._rows  # the same LocAng counting as the other stage-(iii) studies
+f1 = occlusion_aware._f1
 
 
 def pipeline(prior_path: str | None = None, detector: str = "simulated"):

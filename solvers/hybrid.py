@@ -387,8 +387,8 @@ class Hybrid(Solver):
         models that LP is ~40x smaller than the whole one and, the LP being nearly tight,
         its labeling is near the optimum long before SRMP's decodings are. A heuristic only:
         the proof is left to the exact route. ``x`` when it does not apply."""
-        from .mplp import label_bounds
         from .milp import lp_certificate
+        from .mplp import label_bounds
         from .reduce import restrict
 
         k = int(self.restricted_states)
