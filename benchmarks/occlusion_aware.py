@@ -52,6 +52,21 @@ def _f1(c: np.ndarray) -> np.ndarray:
     return np.nan_to_num(f)
 
 
+def keypoint_maps(kind: str):
+    """``maps(ann, item) -> Heatmaps``: the SIMULATED detector's (``SimulatedDetector(seed=1)``,
+    as ``evaluate --detector simulated``) or the shipped CNN's on the image."""
+    if kind == "simulated":
+        from seethrough_pgm.keypoints import SimulatedDetector
+
+        det = SimulatedDetector(seed=1)
+        return det, lambda ann, item: det.heatmaps(ann)
+    from seethrough_pgm.keypoints import KeypointDetector
+    from seethrough_pgm.keypoints.detector import load_image
+
+    det = KeypointDetector.load_default()
+    return det, lambda ann, item: det.heatmaps(load_image(item.image))
+
+
 def chair_truth(ann):
     """The annotation's chairs as ``SceneObjects`` (those with an occlusion value), their
     occlusion bins and every object's box corners (for the results' bins)."""
@@ -85,7 +100,6 @@ def main(argv=None) -> int:
     from seethrough_pgm.evaluation import Accumulator
     from seethrough_pgm.evaluation.study import load_items
     from seethrough_pgm.inference.config import InferenceConfig
-    from seethrough_pgm.keypoints import SimulatedDetector
     from seethrough_pgm.pipeline import SeeThrough
     from seethrough_pgm.synth.occlusion import occlusion_bins, occlusion_of_boxes
     from seethrough_pgm.world.schema import load_annotation
@@ -99,12 +113,7 @@ def main(argv=None) -> int:
         configs.setdefault(name, {})[k] = json.loads(v)
     if args.only:
         configs = {k: configs[k] for k in args.only.split(",")}
-    if args.detector == "simulated":
-        det = SimulatedDetector(seed=1)
-    else:
-        from seethrough_pgm.keypoints import KeypointDetector
-
-        det = KeypointDetector.load_default()
+    det, maps = keypoint_maps(args.detector)
     st = SeeThrough(["chair"], detector=det, config=base)
     cfgs = {k: base.replace(**v) for k, v in configs.items()}
     accs = {k: Accumulator() for k in configs}
@@ -115,13 +124,7 @@ def main(argv=None) -> int:
     for n, item in enumerate(items, 1):
         ann = load_annotation(item.annotation)
         cam = ann.camera
-        if args.detector == "simulated":
-            hm = det.heatmaps(ann)
-        else:
-            from seethrough_pgm.keypoints.detector import load_image
-
-            hm = det.heatmaps(load_image(item.image))
-        stage = st.propose(hm, cam)
+        stage = st.propose(maps(ann, item), cam)
         gt, gt_bins, all_corners = chair_truth(ann)
         for name, cfg in cfgs.items():
             t0 = time.perf_counter()

@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from occlusion_aware import chair_truth  # noqa: E402
+from occlusion_aware import chair_truth, keypoint_maps  # noqa: E402
 
 
 def load_cached(folder: Path) -> list[dict]:
@@ -52,18 +52,12 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     from seethrough_pgm.evaluation.study import load_items
     from seethrough_pgm.inference.config import InferenceConfig
-    from seethrough_pgm.keypoints import SimulatedDetector
     from seethrough_pgm.pipeline import SeeThrough
     from seethrough_pgm.world.schema import load_annotation
 
     manifest = json.loads((args.data / "manifest.json").read_text())
     family = {Path(f["annotation"]).stem: f.get("layout") for f in manifest["files"]}
-    if args.detector == "simulated":
-        det = SimulatedDetector(seed=1)
-    else:
-        from seethrough_pgm.keypoints import KeypointDetector
-
-        det = KeypointDetector.load_default()
+    det, maps = keypoint_maps(args.detector)
     st = SeeThrough(["chair"], detector=det, config=InferenceConfig.load_default())
     items = load_items(args.data, args.limit)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -74,13 +68,7 @@ def main(argv=None) -> int:
             continue
         ann = load_annotation(item.annotation)
         cam = ann.camera
-        if args.detector == "simulated":
-            hm = det.heatmaps(ann)
-        else:
-            from seethrough_pgm.keypoints.detector import load_image
-
-            hm = det.heatmaps(load_image(item.image))
-        stage = st.propose(hm, cam)
+        stage = st.propose(maps(ann, item), cam)
         gt, gt_bins, corners = chair_truth(ann)
         rec = {"stem": item.stem, "family": family.get(item.stem), "camera": cam, "stage": stage,
                "gt": gt, "gt_bins": gt_bins, "all_corners": corners}
